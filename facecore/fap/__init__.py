@@ -1,0 +1,1 @@
+"""MPEG-4 facial animation parameters: estimation, filtering, files and ARKit mapping."""
