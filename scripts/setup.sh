@@ -30,7 +30,7 @@ fi
 [ -n "$PY" ] || { echo "setup: Python 3.11 is required (bpy 5.0.1 is built only for 3.11)" >&2; exit 1; }
 
 stamp="$VENV/.facecore-setup"
-want=$(cat pyproject.toml scripts/setup.sh scripts/requirements-dev.txt | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml setup.py scripts/setup.sh scripts/requirements-dev.txt | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && "$VENV/bin/python" -c "import facecore" 2>/dev/null; then
   exit 0
 fi
