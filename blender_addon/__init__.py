@@ -4,8 +4,9 @@ the ``facecore`` package, bundled as a wheel."""
 import importlib
 
 # Sub-modules that define Blender classes; each exposes CLASSES (registered in order) and may
-# expose register_extra()/unregister_extra() for properties on Blender types.
-_MODULES = ["operators", "panels"]
+# expose register_extra()/unregister_extra() for properties on Blender types (called after its
+# classes are registered, so a PointerProperty can refer to a PropertyGroup in CLASSES).
+_MODULES = ["properties", "operators", "panels"]
 
 
 def _modules():
@@ -21,17 +22,17 @@ def register():
     import bpy
 
     for mod in _modules():
-        if hasattr(mod, "register_extra"):
-            mod.register_extra()
         for cls in getattr(mod, "CLASSES", ()):
             bpy.utils.register_class(cls)
+        if hasattr(mod, "register_extra"):
+            mod.register_extra()
 
 
 def unregister():
     import bpy
 
     for mod in reversed(list(_modules())):
-        for cls in reversed(getattr(mod, "CLASSES", ())):
-            bpy.utils.unregister_class(cls)
         if hasattr(mod, "unregister_extra"):
             mod.unregister_extra()
+        for cls in reversed(getattr(mod, "CLASSES", ())):
+            bpy.utils.unregister_class(cls)
