@@ -28,6 +28,9 @@ class FapClip:
     confidence: np.ndarray | None = None  # (F,) float in [0, 1]
     arkit: np.ndarray | None = None  # (F, 52) weights 0..1
     arkit_names: list[str] = field(default_factory=list)
+    # High-level FAPs (added by the FAP stage; .fap files carry them as several integers each):
+    viseme: np.ndarray | None = None  # (F, 4) int: FAP 1 viseme_select1, viseme_select2, viseme_blend, viseme_def
+    expression_fields: np.ndarray | None = None  # (F, 6) int: FAP 2 select1, intensity1, select2, intensity2, init_face, def
 
     def __post_init__(self):
         self.frames = np.asarray(self.frames, dtype=np.int64)
@@ -43,6 +46,13 @@ class FapClip:
             self.confidence = np.ones(n)
         if self.arkit is not None and self.arkit.shape != (n, len(self.arkit_names)):
             raise ValueError(f"FapClip '{self.name}': arkit must be ({n}, {len(self.arkit_names)})")
+        for attr, width in (("viseme", 4), ("expression_fields", 6)):
+            a = getattr(self, attr)
+            if a is not None:
+                a = np.asarray(a, dtype=np.int64)
+                if a.shape != (n, width):
+                    raise ValueError(f"FapClip '{self.name}': {attr} must be ({n}, {width}), got {a.shape}")
+                setattr(self, attr, a)
 
     @property
     def n_frames(self) -> int:
