@@ -1,0 +1,56 @@
+"""Match the shape-key names a mapping asks for against the names an avatar actually has.
+
+Avatars spell the same key differently: ARKit ``eyeBlinkLeft`` appears as ``eyeBlink_L``,
+``EyeBlinkLeft`` (Live Link Face), ``eyeblink_left``, ``eyeBlink.L``; FAP keys as ``open_jaw`` or
+``Open_Jaw``. ``canonical(name)`` folds a name to a comparison form (lower case, no separators, side
+suffixes normalised to ``left``/``right``); ``match_names(wanted, available)`` resolves each wanted name
+to one available name: exact match first, then the canonical form. Ambiguous canonical matches (two
+avatar keys folding to the same form) resolve only exactly.
+"""
+
+from __future__ import annotations
+
+import re
+
+_SEP = re.compile(r"[\s_\.\-]+")
+
+
+def canonical(name: str) -> str:
+    """Comparison form of a shape-key name: ``eyeBlink_L`` -> ``eyeblinkleft``.
+
+    A trailing side marker (``_L``, ``.R``, ``Left``, ``_right``; case-insensitive) becomes
+    ``left``/``right``; a bare trailing ``l``/``r`` only counts when it follows a separator or an
+    upper-case ``L``/``R`` ends a camelCase word (so ``mouthRollLower`` keeps its ``r``).
+    """
+    s = name.strip()
+    side = ""
+    m = re.search(r"(?:[_\.\- ])(l|r|left|right)$", s, re.IGNORECASE) or re.search(r"(Left|Right|L|R)$", s)
+    if m:
+        token = m.group(1).lower()
+        side = "left" if token in ("l", "left") else "right"
+        s = s[: m.start()]
+    return _SEP.sub("", s).lower() + side
+
+
+def match_names(wanted, available) -> tuple[dict[str, str], list[str]]:
+    """Resolve ``wanted`` names against ``available`` ones.
+
+    Returns ``(found, missing)``: ``found[w]`` is the available name used for ``w``; ``missing`` lists
+    the wanted names without a match, in the order given.
+    """
+    available = list(available)
+    exact = set(available)
+    by_canon: dict[str, list[str]] = {}
+    for a in available:
+        by_canon.setdefault(canonical(a), []).append(a)
+    found, missing = {}, []
+    for w in wanted:
+        if w in exact:
+            found[w] = w
+            continue
+        cands = by_canon.get(canonical(w), [])
+        if len(cands) == 1:
+            found[w] = cands[0]
+        else:
+            missing.append(w)
+    return found, missing
