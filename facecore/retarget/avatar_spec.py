@@ -1,0 +1,206 @@
+"""The demo avatar as plain arrays (no bpy): what ``blender_addon.avatar`` turns into Blender data.
+
+Built from the head model (``facecore.model.load()``: mean (V,3) mm, triangles, helpers for eyes /
+teeth / tongue, ``exp_basis`` with the 52 ARKit units) and the FDT (``facecore.fdt.load()``: ``fap_ids``,
+``ranges`` (n,2) FAP units, ``basis`` (n,V,3) mm per FAP unit):
+
+* the head mesh with a ``Basis`` key and one **FAP-named** key per FDT FAP, its shape = mean + basis *
+  upper bound (key value 1.0 = the FAP at the upper bound of its range; ``slider_min`` = lower/upper for
+  bidirectional FAPs, DEVELOPERS.md), and one **ARKit-named** key per ARKit unit (shape = mean +
+  exp_basis, weight 1.0);
+* helper meshes (eyes, teeth, tongue), with their own ARKit keys when the model has
+  ``helper_exp_basis`` for them;
+* a head bone from the MPEG-4 head pivot (FP 7.1) pointing up.
+
+Coordinates are converted from the head frame (mm; +x face's left, +y up, +z forward) to Blender
+object space (metres; +X character's left, +Y backwards, +Z up): ``(x, y, z) -> (x, -z, y) / 1000``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .mapping import ARKIT_NAMES, fap_name
+from .rotation import HEAD_TO_BLENDER
+
+MM_TO_M = 1e-3
+
+MATERIALS = {  # name -> RGBA base colour (linear)
+    "facecore_skin": (0.80, 0.55, 0.45, 1.0),
+    "facecore_eye": (0.92, 0.92, 0.90, 1.0),
+    "facecore_teeth": (0.90, 0.88, 0.80, 1.0),
+    "facecore_tongue": (0.70, 0.25, 0.25, 1.0),
+}
+
+
+def to_blender(points_mm) -> np.ndarray:
+    """(..., 3) head-frame mm -> Blender object-space metres."""
+    return (np.asarray(points_mm, dtype=np.float64) @ HEAD_TO_BLENDER.T) * MM_TO_M
+
+
+@dataclass
+class MeshPart:
+    name: str
+    vertices: np.ndarray  # (V, 3) metres, Blender object space
+    triangles: np.ndarray  # (T, 3) int
+    material: str
+    shape_keys: dict = field(default_factory=dict)  # key name -> (V, 3) absolute positions, metres
+    slider_min: dict = field(default_factory=dict)  # key name -> slider_min (< 0 for bidirectional FAPs)
+
+
+@dataclass
+class AvatarSpec:
+    parts: list  # [MeshPart], parts[0] is the head
+    bone_head: np.ndarray  # (3,) metres: the head bone's root (the head rotation pivot)
+    bone_tail: np.ndarray  # (3,) metres
+    fap_keys: list  # FAP-named keys on the head
+    arkit_keys: list  # ARKit-named keys on the head
+    source: str  # "model <version> + FDT" or "synthetic"
+
+    @property
+    def head(self) -> MeshPart:
+        return self.parts[0]
+
+
+def build_spec(model, fdt, source: str = "") -> AvatarSpec:
+    """Arrays of the demo avatar from a head model and an FDT (duck-typed, see the module docstring)."""
+    mean = np.asarray(model.mean, dtype=np.float64)
+    basis = np.asarray(fdt.basis, dtype=np.float64)
+    ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
+    ranges = np.asarray(fdt.ranges, dtype=np.float64).reshape(len(ids), 2)
+    if basis.shape != (len(ids), len(mean), 3):
+        raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
+                         f"and {len(ids)} FAPs")
+    head = MeshPart("facecore_head", to_blender(mean), np.asarray(model.triangles, dtype=np.int64), "facecore_skin")
+    fap_keys = []
+    for i, k in enumerate(ids):
+        lo, hi = ranges[i]
+        if hi <= 0:
+            continue
+        name = fap_name(k)
+        head.shape_keys[name] = to_blender(mean + hi * basis[i])
+        if lo < 0:
+            head.slider_min[name] = max(-10.0, float(lo / hi))
+        fap_keys.append(name)
+    arkit_keys = []
+    exp_names = list(getattr(model, "exp_names", ()))
+    exp_basis = getattr(model, "exp_basis", None)
+    arkit_set = set(ARKIT_NAMES)
+    for j, nm in enumerate(exp_names):
+        if nm in arkit_set and exp_basis is not None:
+            head.shape_keys[nm] = to_blender(mean + np.asarray(exp_basis[j], dtype=np.float64))
+            arkit_keys.append(nm)
+    parts = [head]
+    helper_exp = getattr(model, "helper_exp_basis", {}) or {}
+    for hname, (verts, tris) in sorted((getattr(model, "helpers", {}) or {}).items()):
+        mat = ("facecore_eye" if "eye" in hname else "facecore_teeth" if "teeth" in hname or "tooth" in hname
+               else "facecore_tongue" if "tongue" in hname else "facecore_skin")
+        v = np.asarray(verts, dtype=np.float64)
+        part = MeshPart(f"facecore_{hname}", to_blender(v), np.asarray(tris, dtype=np.int64), mat)
+        hb = helper_exp.get(hname)
+        if hb is not None:
+            for j, nm in enumerate(exp_names):
+                if nm in arkit_set and np.abs(hb[j]).max() > 1e-6:
+                    part.shape_keys[nm] = to_blender(v + np.asarray(hb[j], dtype=np.float64))
+        parts.append(part)
+    pivot = getattr(model, "pivot", None)
+    if pivot is None:  # no pivot: below the centre of the mesh's lower back
+        lo, hi = mean.min(axis=0), mean.max(axis=0)
+        pivot = np.array([0.0, lo[1], 0.5 * (lo[2] + hi[2]) - 0.25 * (hi[2] - lo[2])])
+    height = float(np.ptp(mean[:, 1])) or 100.0
+    root = to_blender(np.asarray(pivot, dtype=np.float64))
+    tail = to_blender(np.asarray(pivot, dtype=np.float64) + [0.0, 0.6 * height, 0.0])
+    return AvatarSpec(parts=parts, bone_head=root, bone_tail=tail, fap_keys=fap_keys, arkit_keys=arkit_keys,
+                      source=source or f"model {getattr(model, 'version', '?')} + FDT")
+
+
+@dataclass
+class _GridModel:
+    """A head-model stand-in on the synthetic FDT grid (tests, and when the real model is absent)."""
+
+    mean: np.ndarray
+    triangles: np.ndarray
+    exp_names: tuple = ()
+    exp_basis: np.ndarray | None = None
+    helpers: dict = field(default_factory=dict)
+    pivot: np.ndarray | None = None
+    version: str = "synthetic"
+
+
+def synthetic_sources(spacing_mm: float = 6.0):
+    """``(model, fdt)`` built from ``facecore.fap.synthetic`` (a curved grid with Gaussian FAP bumps),
+    plus three ARKit units (jawOpen, eyeBlinkLeft, mouthSmileRight) and two spherical eyes. Clearly
+    synthetic: for tests and for running the pipeline before the real model is built."""
+    from facecore.fap.synthetic import FP_POS, make_fdt
+
+    fdt = make_fdt(spacing_mm=spacing_mm)
+    mean = fdt.mean
+    xs = np.unique(mean[:, 0])
+    ys = np.unique(mean[:, 1])
+    nx, ny = len(xs), len(ys)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tris = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+    def bump(centre, sigma, vec, amp):
+        r2 = ((mean[:, :2] - np.asarray(centre[:2])) ** 2).sum(axis=1)
+        return np.exp(-0.5 * r2 / sigma**2)[:, None] * np.asarray(vec)[None, :] * amp
+
+    exp = np.stack([bump(FP_POS["2.1"], 25, (0, -1, 0), 15.0),  # jawOpen: chin down 15 mm
+                    bump(FP_POS["3.1"], 5, (0, -1, 0), 8.0),  # eyeBlinkLeft
+                    bump(FP_POS["2.5"], 8, (-0.5, 0.8, 0), 6.0)])  # mouthSmileRight
+    helpers = {}
+    for nm, centre in (("eye_l", (32.0, -2.0, -2.0)), ("eye_r", (-32.0, -2.0, -2.0))):
+        v, t = _sphere(np.asarray(centre), 11.0)
+        helpers[nm] = (v, t)
+    model = _GridModel(mean=mean, triangles=tris, exp_names=("jawOpen", "eyeBlinkLeft", "mouthSmileRight"),
+                       exp_basis=exp, helpers=helpers, pivot=np.array([0.0, -100.0, -60.0]))
+    return model, fdt
+
+
+def _sphere(centre, radius, n_lat=8, n_lon=12):
+    verts = []
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2 * np.pi * j / n_lon
+            verts.append((np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)))
+    verts = [(0, 1, 0)] + verts + [(0, -1, 0)]
+    v = np.asarray(verts) * radius + centre
+    tris = []
+    for j in range(n_lon):
+        tris.append((0, 1 + (j + 1) % n_lon, 1 + j))
+    for i in range(n_lat - 2):
+        r0, r1 = 1 + i * n_lon, 1 + (i + 1) * n_lon
+        for j in range(n_lon):
+            j1 = (j + 1) % n_lon
+            tris += [(r0 + j, r0 + j1, r1 + j1), (r0 + j, r1 + j1, r1 + j)]
+    last = len(v) - 1
+    r0 = 1 + (n_lat - 2) * n_lon
+    for j in range(n_lon):
+        tris.append((r0 + j, r0 + (j + 1) % n_lon, last))
+    return v, np.asarray(tris)
+
+
+def real_sources():
+    """``(model, fdt)`` from ``facecore.model.load()`` and ``facecore.fdt.load()``; raises RuntimeError
+    naming what is missing."""
+    try:
+        from facecore import model as _model
+    except ImportError as exc:
+        raise RuntimeError(f"the head model module is not available ({exc})") from exc
+    try:
+        from facecore import fdt as _fdt
+    except ImportError as exc:
+        raise RuntimeError(f"the FDT module facecore.fdt is not available ({exc})") from exc
+    try:
+        m = _model.load()
+    except Exception as exc:  # ModelError: file missing
+        raise RuntimeError(f"the head model could not be loaded: {exc}") from exc
+    try:
+        f = _fdt.load()
+    except Exception as exc:
+        raise RuntimeError(f"the FDT could not be loaded: {exc}") from exc
+    return m, f
