@@ -1,0 +1,97 @@
+"""FAP stage benchmarks: bounded least-squares solve time and accuracy, smoothing jitter/lag.
+
+Figures (synthetic FDT-shaped table with known ground truth, facecore.fap.synthetic; 46 FAPs on
+~2 000 vertices, the size of the real problem's unknowns):
+
+* per-frame FAP solve, warm-started along a smooth 300-frame expression trajectory, including the
+  per-frame right-hand side ``b = P e`` from 52 expression coefficients (P precomputed per clip);
+  peer: ``scipy.optimize.lsq_linear`` (BVLS) on the same frames from the same precomputed matrices.
+* the same solve cold-started on independent random frames (the worst case).
+* round-trip accuracy: worst per-FAP RMS error in % of the FAP's range (0.15 mm noise).
+* smoothing: jitter reduction and step lag of the default filter (facecore.fap.filter).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from facecore.fap import solver, synthetic
+
+
+def _problem(seed=0, frames=300):
+    fdt = synthetic.make_fdt()
+    n = len(fdt.fap_ids)
+    C = fdt.basis.reshape(n, -1).T
+    lo, hi = fdt.ranges[:, 0], fdt.ranges[:, 1]
+    rng = np.random.default_rng(seed)
+    # a 52-unit expression basis (mm per unit) spanning FDT bumps plus out-of-span noise
+    M = rng.normal(0, 300, size=(52, n)) * (rng.random((52, n)) < 0.1)
+    E = (M @ fdt.basis.reshape(n, -1)) + rng.normal(0, 0.05, size=(52, C.shape[0]))
+    t = np.arange(frames) / 30.0
+    freqs = rng.uniform(0.1, 1.2, size=52)
+    phase = rng.uniform(0, 2 * np.pi, size=52)
+    e = np.clip(np.sin(2 * np.pi * freqs[None] * t[:, None] + phase[None]), 0, None)  # (F, 52) 0..1
+    return fdt, C, lo, hi, E, e
+
+
+def run(ctx):
+    rows = []
+    fdt, C, lo, hi, E, e = _problem(frames=120 if ctx.quick else 300)
+    s = solver.BoxLSQ(C, lo, hi)
+    P = s.project(E.T)  # (n, 52)
+    F = len(e)
+
+    def ours():
+        s.reset()  # every repetition solves the clip from scratch (cold cache)
+        for f in range(F):
+            s.solve_rhs(P @ e[f])
+
+    t_ours = ctx.timeit(ours, repeat=3 if ctx.quick else 7) / F
+    A, _ = s.augmented()
+    # the peer gets the same per-clip precomputation (A and the per-frame target from E e)
+    D = e @ E
+    targets = np.concatenate([D, np.zeros((F, s.n))], axis=1)
+    sub = targets[:: max(1, F // 40)]
+
+    def peer():
+        for tg in sub:
+            lsq_linear(A, tg, bounds=(lo, hi), method="bvls", tol=1e-12)
+
+    t_peer = ctx.timeit(peer, repeat=3, warmup=0) / len(sub)
+    n_active = float(np.mean([np.sum((x == lo) | (x == hi)) for x in
+                              [solver.BoxLSQ(C, lo, hi).solve_rhs(P @ e[f]) for f in range(0, F, 10)]]))
+    rows.append({"figure": "FAP solve per frame, warm start, smooth clip (46 FAPs)", "value": t_ours * 1e3,
+                 "unit": "ms/frame", "peer": "scipy lsq_linear bvls", "peer_value": t_peer * 1e3,
+                 "note": f"target < 0.2 ms; includes b = P e (52 coefficients); mean {n_active:.1f} FAPs at a bound"})
+
+    rng = np.random.default_rng(1)
+    bs = [s.rhs(C @ rng.uniform(lo, hi)) for _ in range(100)]
+
+    def cold():
+        for b in bs:
+            solver.solve_box_qp(s.G, b, lo, hi)
+
+    t_cold = ctx.timeit(cold, repeat=3) / len(bs)
+    its = np.mean([solver.solve_box_qp(s.G, b, lo, hi)[1] for b in bs])
+    rows.append({"figure": "FAP solve per frame, cold start, random FAPs", "value": t_cold * 1e3,
+                 "unit": "ms/frame", "note": f"worst case: independent frames, {its:.1f} active-set steps"})
+
+    err = []
+    for _ in range(100 if ctx.quick else 300):
+        a = rng.uniform(lo, hi)
+        x = s.solve(C @ a + rng.normal(0, 0.15, C.shape[0]))
+        err.append((x - a) / (hi - lo))
+    rms = np.sqrt(np.mean(np.square(err), axis=0))
+    rows.append({"figure": "FAP round trip, worst per-FAP RMS error", "value": float(rms.max() * 100),
+                 "unit": "% of range", "note": f"0.15 mm noise; worst: {fdt.names[int(np.argmax(rms))]}; target < 5"})
+    rows += _filter_rows(ctx)
+    return rows
+
+
+def _filter_rows(ctx):
+    try:
+        from facecore.fap import filter as ffilter
+    except ImportError:  # filter not written yet
+        return []
+    return ffilter.benchmark_rows()
