@@ -1,0 +1,211 @@
+"""The Blender extension: build it with build_addon.py, validate it with Blender's own
+blender_ext.py, install it into headless Blender 5.0, check its classes and operators are
+registered and that ``import facecore`` comes from the bundled wheel, then uninstall it.
+
+The install runs in a fresh Python process (``_PROBE`` below) with its own
+``BLENDER_USER_RESOURCES``, because this test process has already imported the repository's
+editable ``facecore``. The probe also removes the editable-install finder, so, as in a real Blender,
+the only ``facecore`` on offer is the one in the extension's wheels.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+import build_addon  # noqa: E402
+
+sys.path.remove(str(REPO))
+
+import facecore  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def addon_zip(tmp_path_factory) -> Path:
+    return build_addon.build(tmp_path_factory.mktemp("dist"))
+
+
+def _manifest(zf: zipfile.ZipFile) -> dict:
+    names = [n for n in zf.namelist() if n.endswith("blender_manifest.toml")]
+    assert names == ["blender_manifest.toml"], names
+    return tomllib.loads(zf.read(names[0]).decode())
+
+
+def test_zip_contents_and_manifest(addon_zip):
+    out = build_addon.validate(addon_zip)  # raises BuildError when Blender's validator objects
+    assert "facecore" in out or out == "" or "valid" in out.lower()
+    with zipfile.ZipFile(addon_zip) as zf:
+        m = _manifest(zf)
+        names = set(zf.namelist())
+        assert m["id"] == "facecore" and m["type"] == "add-on"
+        assert m["version"] == facecore.__version__
+        assert m["platforms"] == ["linux-x64"]
+        for key in ("schema_version", "name", "tagline", "maintainer", "blender_version_min", "license"):
+            assert m.get(key), key
+        # The wheels list is exactly the bundled wheel files, all unmodified and none of numpy.
+        listed = {w.removeprefix("./") for w in m["wheels"]}
+        assert listed == {n for n in names if n.endswith(".whl")}
+        assert not any(Path(w).name.lower().startswith("numpy") for w in listed)
+        dists = {Path(w).name.split("-")[0].lower() for w in listed}
+        assert dists == {"facecore", "opencv_python_headless", "scipy", "trimesh"}
+        for _, _, fname, sha in build_addon.BUNDLED:
+            assert build_addon._sha256_bytes(zf.read(f"wheels/{fname}")) == sha, fname
+        assert "__init__.py" in names and "operators.py" in names
+        assert not any("__pycache__" in n for n in names)
+        own = next(w for w in listed if Path(w).name.startswith("facecore-"))
+        own_path = Path(addon_zip).parent / "facecore-wheel-check.whl"
+        own_path.write_bytes(zf.read(own))
+    with zipfile.ZipFile(own_path) as wz:
+        inside = set(wz.namelist())
+    # Every module and every package-data file of the repository's facecore is in the wheel.
+    for p in (REPO / "facecore").rglob("*"):
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc":
+            if p.suffix == ".py" or "data" in p.relative_to(REPO / "facecore").parts[:1]:
+                assert p.relative_to(REPO).as_posix() in inside, p
+
+
+def test_validate_rejects_a_broken_manifest(tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "__init__.py").write_text("def register(): pass\ndef unregister(): pass\n")
+    text = (REPO / "blender_addon" / "blender_manifest.toml").read_text()
+    (bad / "blender_manifest.toml").write_text(text.replace('id = "facecore"', 'id = "face core!"'))
+    with pytest.raises(build_addon.BuildError, match="validate"):
+        build_addon.validate(bad)
+    (bad / "blender_manifest.toml").write_text(text)
+    build_addon.validate(bad)  # the committed manifest itself is valid
+
+
+_PROBE = r"""
+import json, os, sys
+# As in a real Blender: facecore must not come from the repository's editable install.
+sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in type(f).__module__.lower()]
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != REPO]
+import bpy, addon_utils
+
+zip_path = sys.argv[1]
+out = {"preexisting": [k for k in ("facecore", "cv2", "scipy", "trimesh") if k in sys.modules]}
+out["install"] = sorted(bpy.ops.extensions.package_install_files(
+    filepath=zip_path, repo="user_default", enable_on_install=True))
+out["addons"] = list(bpy.context.preferences.addons.keys())
+pkg = sys.modules.get("bl_ext.user_default.facecore")
+out["pkg_file"] = getattr(pkg, "__file__", None)
+
+def class_report():
+    rep = []
+    # Every sub-module of the installed add-on that lists CLASSES (whatever the modules are).
+    prefix = pkg.__name__ + "."
+    for full in sorted(k for k in sys.modules if k.startswith(prefix)):
+        name, mod = full[len(prefix):], sys.modules[full]
+        for cls in getattr(mod, "CLASSES", None) or []:
+            rep.append({"module": name, "class": cls.__name__, "registered": bool(cls.is_registered),
+                        "idname": getattr(cls, "bl_idname", None),
+                        "is_operator": issubclass(cls, bpy.types.Operator)})
+    return rep
+
+out["classes"] = class_report() if pkg else []
+out["ops"] = sorted(dir(bpy.ops.facecore))
+for c in out["classes"]:
+    if c["is_operator"]:
+        cat, _, op = c["idname"].partition(".")
+        c["op_callable"] = bool(getattr(getattr(bpy.ops, cat), op).get_rna_type().identifier)
+
+# The extension's site-packages holds the bundled wheels. This bpy-in-a-venv also sees the
+# venv's copies of cv2/scipy/trimesh (a real Blender does not), so put the extension's first.
+site = os.path.join(os.environ["BLENDER_USER_RESOURCES"], "extensions", ".local", "lib",
+                    f"python{sys.version_info[0]}.{sys.version_info[1]}", "site-packages")
+out["site"] = site
+sys.path.insert(0, site)
+import facecore, cv2, scipy, scipy.optimize, trimesh, numpy as np
+out["files"] = {m.__name__: m.__file__ for m in (facecore, cv2, scipy, trimesh, np)}
+out["facecore_version"] = facecore.__version__
+img = np.zeros((40, 60, 3), np.uint8); img[10:20, 10:30] = 255
+out["cv2_gray_sum"] = int(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).sum())
+out["scipy_min"] = float(scipy.optimize.minimize_scalar(lambda x: (x - 3.0) ** 2).x)
+out["trimesh_box_volume"] = float(trimesh.creation.box(extents=(1, 2, 3)).volume)
+import facecore.video, facecore.samples
+out["files"]["facecore.video"] = facecore.video.__file__
+
+repos = bpy.context.preferences.extensions.repos
+idx = next(i for i, r in enumerate(repos) if r.module == "user_default")
+out["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(repo_index=idx, pkg_id="facecore"))
+out["addons_after"] = list(bpy.context.preferences.addons.keys())
+out["registered_after"] = [c["class"] for c in out["classes"]
+                           if getattr(bpy.types, c["class"], None) is not None]
+out["ops_after"] = sorted(dir(bpy.ops.facecore))
+out["ext_dir_after"] = os.path.exists(os.path.join(os.environ["BLENDER_USER_RESOURCES"],
+                                                   "extensions", "user_default", "facecore"))
+print("PROBE-JSON " + json.dumps(out))
+"""
+
+
+@pytest.mark.blender
+@pytest.mark.slow
+def test_install_enable_import_uninstall(addon_zip, tmp_path):
+    bur = tmp_path / "blender-user"
+    bur.mkdir()
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur))
+    env.pop("PYTHONPATH", None)
+    script = tmp_path / "probe.py"
+    script.write_text(f"REPO = {str(REPO)!r}\n" + _PROBE)
+    res = subprocess.run([sys.executable, str(script), str(addon_zip)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("PROBE-JSON ")), None)
+    assert res.returncode == 0 and line, f"probe failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    r = json.loads(line[len("PROBE-JSON "):])
+
+    assert r["preexisting"] == []
+    assert r["install"] == ["FINISHED"]
+    assert "bl_ext.user_default.facecore" in r["addons"]
+    assert Path(r["pkg_file"]).is_relative_to(bur)
+
+    # Every class the add-on's modules list is registered; there must be some, and operators.
+    assert r["classes"], "the add-on registered no classes (no CLASSES in its modules?)"
+    unregistered = [c["class"] for c in r["classes"] if not c["registered"]]
+    assert not unregistered, f"listed in CLASSES but not registered: {unregistered}"
+    operators = [c for c in r["classes"] if c["is_operator"]]
+    assert operators, "the add-on has no operators"
+    for c in operators:
+        assert c["idname"].startswith("facecore."), c
+        assert c["idname"].split(".", 1)[1] in r["ops"], c
+        assert c["op_callable"], c
+
+    # facecore (and its dependencies) come from the bundled wheels under BLENDER_USER_RESOURCES.
+    site = Path(r["site"])
+    assert site.is_relative_to(bur)
+    for mod in ("facecore", "cv2", "scipy", "trimesh"):
+        assert Path(r["files"][mod]).is_relative_to(site), (mod, r["files"][mod])
+    assert not Path(r["files"]["numpy"]).is_relative_to(bur), "numpy must come from Blender"
+    assert r["facecore_version"] == facecore.__version__
+    assert r["cv2_gray_sum"] == 255 * 10 * 20
+    assert abs(r["scipy_min"] - 3.0) < 1e-6
+    assert abs(r["trimesh_box_volume"] - 6.0) < 1e-9
+
+    # Uninstalled: add-on gone, classes unregistered, operators gone, files removed.
+    assert r["uninstall"] == ["FINISHED"]
+    assert "bl_ext.user_default.facecore" not in r["addons_after"]
+    assert r["registered_after"] == []
+    assert not (set(r["ops_after"]) & {c["idname"].split(".", 1)[1] for c in operators})
+    assert r["ext_dir_after"] is False
+
+
+@pytest.mark.blender
+def test_harness_isolates_blender(bpy_clean, blender_user_resources):
+    assert os.environ["BLENDER_USER_RESOURCES"] == str(blender_user_resources)
+    assert Path(bpy_clean.utils.resource_path("USER")).is_relative_to(blender_user_resources)
+    bpy_clean.ops.mesh.primitive_cube_add()
+    assert len(bpy_clean.data.objects) == 1
+
+
+@pytest.mark.blender
+def test_harness_resets_between_tests(bpy_clean):
+    assert len(bpy_clean.data.objects) == 0  # the previous test's cube is gone
