@@ -14,7 +14,7 @@ Everything that does not depend on the frame is precomputed once per clip (:clas
 Gram matrix ``G = C^T W C + lam diag(G0)``, and, when dS is a linear function of the tracker's
 expression coefficients (dS = E e, which is how the head model works), the projection
 ``P = C^T W E`` so that the per-frame right-hand side is ``b = P e`` (n x K, a few microseconds) and
-the (3V)-sized data is never touched again. The per-frame problem is then a strictly convex box QP
+the (3V)-sized data is never touched again; Cholesky factors of G on the free sets met are cached. The per-frame problem is then a strictly convex box QP
 ``min 1/2 a^T G a - b^T a`` solved by a primal active-set method (:func:`solve_box_qp`): exact to
 rounding in a finite number of steps, each one a Cholesky solve on the free variables. Warm-started
 from the previous frame (its solution and therefore its set of FAPs at a bound), a frame typically
@@ -36,25 +36,25 @@ Choices (and why):
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dpotrs as _dpotrs
 
 DEFAULT_RIDGE = 1e-4
 MAX_CONDITION = 1e12
 _CACHE_SIZE = 512  # free sets remembered per problem
-_SEEN = object()  # cache marker: free set met once (its inverse is computed on the second visit)
 
 
 class SolverError(ValueError):
     """Inconsistent solver inputs (shapes, bounds, a singular problem)."""
 
 
-def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve A y = b for symmetric positive definite A (one LAPACK posv call: Cholesky + solves)."""
-    c, y, info = _dposv(A, b, lower=0, overwrite_a=0, overwrite_b=0)
+def _cholesky(A: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor of the symmetric positive definite A (LAPACK potrf)."""
+    c, info = _dpotrf(A, lower=0, clean=1)
     if info != 0:
         raise SolverError("the FAP least-squares problem is singular (G is not positive definite on the "
                           "free FAPs); use a ridge > 0 or drop unobservable FAPs")
-    return y
+    return c
 
 
 def solve_box_qp(G: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -67,8 +67,8 @@ def solve_box_qp(G: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     as the bounds allow (fixing the variable that blocks), and when the free-variable optimum is
     feasible releases the fixed variable whose Lagrange multiplier is most negative. ``x0`` warm
     starts (its variables at a bound start fixed). ``cache`` (a dict owned by the caller, for this
-    ``G`` only) keeps the inverse of ``G`` on each free set met so far, so that frames whose set of
-    FAPs at a bound was seen before cost one matrix-vector product per step. Returns
+    ``G`` only) keeps the Cholesky factor of ``G`` on each free set met so far, so that frames whose
+    set of FAPs at a bound was seen before cost two triangular solves per step. Returns
     ``(x, iterations)``; the result lies in the box exactly.
     """
     n = len(b)
@@ -89,29 +89,22 @@ def solve_box_qp(G: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     for it in range(1, max_iter + 1):
         key = state.tobytes() if cache is not None else None
         entry = cache.get(key) if key is not None else None
-        if entry is None or entry is _SEEN:
+        if entry is None:
             idx = np.flatnonzero(state == 0)
             fidx = np.flatnonzero(state)
-            Gff = G[idx][:, idx]
+            chol = _cholesky(G[idx][:, idx]) if len(idx) else None
             Gfa = G[idx][:, fidx] if len(idx) and len(fidx) else None
-            if entry is _SEEN:  # second time this free set comes up: remember its inverse
-                Ginv = _spd_solve(Gff, np.eye(len(idx))) if len(idx) else None
-                cache[key] = (idx, fidx, Ginv, Gfa)
-            elif key is not None:
+            entry = (idx, fidx, chol, Gfa)
+            if key is not None:
                 if len(cache) >= _CACHE_SIZE:
                     cache.clear()
-                cache[key] = _SEEN
-                Ginv = None
-            else:
-                Ginv = None
-        else:
-            idx, fidx, Ginv, Gfa = entry
-            Gff = None
+                cache[key] = entry
+        idx, fidx, chol, Gfa = entry
         if len(idx):
             rhs = b[idx]
             if Gfa is not None:
                 rhs = rhs - Gfa @ x[fidx]
-            y = Ginv @ rhs if Ginv is not None else _spd_solve(Gff, rhs)
+            y, _ = _dpotrs(chol, rhs, lower=0)
             xf = x[idx]
             lof, hif = lo[idx], hi[idx]
             below, above = y < lof, y > hif
