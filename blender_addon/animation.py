@@ -55,6 +55,7 @@ class ApplyReport:
     previous_actions: list = field(default_factory=list)  # (ID name, action name) kept
     no_meshes: bool = False
     missing_sources: list = field(default_factory=list)
+    no_data: list = field(default_factory=list)  # mapped keys whose channel has no value in any frame
     n_fcurves: int = 0
 
     def warnings(self) -> list[str]:
@@ -82,7 +83,7 @@ class ApplyReport:
                 "n_frames": self.n_frames, "keys": {k: [list(t) for t in v] for k, v in self.keys.items()},
                 "missing_keys": self.missing_keys, "missing_bones": self.missing_bones, "head": self.head,
                 "previous_actions": [list(p) for p in self.previous_actions],
-                "missing_sources": self.missing_sources, "n_fcurves": self.n_fcurves}
+                "missing_sources": self.missing_sources, "no_data": self.no_data, "n_fcurves": self.n_fcurves}
 
 
 def fill_fcurve(fc, frames: np.ndarray, values: np.ndarray) -> int:
@@ -192,6 +193,8 @@ def apply_evaluation(ev, *, meshes=(), armature=None, head_object=None, scene=No
 
     # -- shape keys --------------------------------------------------------------------------------
     shape = ev.shape_keys()
+    report.no_data = sorted(k for k, v in shape.items() if not np.isfinite(v).any())
+    shape = {k: v for k, v in shape.items() if np.isfinite(v).any()}
     meshes = [m for m in meshes if m is not None]
     keyed_meshes = [m for m in meshes if m.type == "MESH" and m.data.shape_keys is not None]
     report.no_meshes = bool(shape) and not keyed_meshes

@@ -58,6 +58,7 @@ class AvatarSpec:
     fap_keys: list  # FAP-named keys on the head
     arkit_keys: list  # ARKit-named keys on the head
     source: str  # "model <version> + FDT" or "synthetic"
+    fap_ranges: dict = field(default_factory=dict)  # FAP number -> (lower, upper) the keys were built with
 
     @property
     def head(self) -> MeshPart:
@@ -74,11 +75,12 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
     head = MeshPart("facecore_head", to_blender(mean), np.asarray(model.triangles, dtype=np.int64), "facecore_skin")
-    fap_keys = []
+    fap_keys, fap_ranges = [], {}
     for i, k in enumerate(ids):
         lo, hi = ranges[i]
         if hi <= 0:
             continue
+        fap_ranges[k] = (float(lo), float(hi))
         name = fap_name(k)
         head.shape_keys[name] = to_blender(mean + hi * basis[i])
         if lo < 0:
@@ -113,7 +115,7 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
     root = to_blender(np.asarray(pivot, dtype=np.float64))
     tail = to_blender(np.asarray(pivot, dtype=np.float64) + [0.0, 0.6 * height, 0.0])
     return AvatarSpec(parts=parts, bone_head=root, bone_tail=tail, fap_keys=fap_keys, arkit_keys=arkit_keys,
-                      source=source or f"model {getattr(model, 'version', '?')} + FDT")
+                      source=source or f"model {getattr(model, 'version', '?')} + FDT", fap_ranges=fap_ranges)
 
 
 @dataclass

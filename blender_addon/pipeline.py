@@ -1,0 +1,244 @@
+"""Retargeting glue shared by the add-on's Apply operator and the headless commands.
+
+``find_targets`` picks the armature / head bone / meshes in the current file, ``apply_input`` evaluates
+a mapping on an input (``facecore.retarget.inputs.InputInfo``) and writes the new Action, and
+``retarget_file`` / ``build_avatar_file`` are what ``facecore retarget`` and ``facecore avatar`` run.
+
+The FAP ranges a demo avatar's keys were built with are stored on its head mesh (custom property
+``facecore_fap_ranges``, JSON ``{fap number: [lower, upper]}``) and used when retargeting onto it,
+so key value 1.0 always means "the FAP at the upper bound" of the table that built the key.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+
+from facecore.retarget import mapping as M
+
+from . import animation
+
+RANGES_PROP = "facecore_fap_ranges"
+HEAD_BONE_CANDIDATES = ("head", "Head", "DEF-head", "ORG-head", "mixamorig:Head", "Head_M", "c_head.x",
+                        "CC_Base_Head", "J_Bip_C_Head", "spine.006", "DEF-spine.006", "neck", "Neck")
+
+
+class AvatarError(RuntimeError):
+    """An avatar file that cannot be used; the message names the file."""
+
+
+@dataclass
+class Targets:
+    armature: object | None = None
+    bone: str | None = None
+    meshes: list = field(default_factory=list)
+    head_object: object | None = None
+    head_mode: str = "bone"  # "bone", "object", "none"
+    notes: list = field(default_factory=list)
+
+
+def stored_ranges(meshes=None) -> dict | None:
+    """FAP ranges stored on a demo avatar's mesh (see the module docstring), or None."""
+    for ob in meshes if meshes is not None else bpy.data.objects:
+        raw = ob.get(RANGES_PROP) if hasattr(ob, "get") else None
+        if raw:
+            try:
+                return {int(k): (float(v[0]), float(v[1])) for k, v in json.loads(raw).items()}
+            except (ValueError, TypeError, KeyError, IndexError):
+                continue
+    return None
+
+
+def ranges_for(meshes=None) -> dict | None:
+    """The avatar's stored FAP ranges, else the FDT's, else None."""
+    r = stored_ranges(meshes)
+    if r is not None:
+        return r
+    try:
+        return M.fdt_ranges()
+    except Exception:  # noqa: BLE001 - the FDT stage may be absent; callers report it
+        return None
+
+
+def _find_bone(armatures, wanted: str, allow_candidates: bool):
+    for arm in armatures:
+        if wanted in arm.pose.bones:
+            return arm, wanted
+    if allow_candidates:
+        low = {c.lower() for c in HEAD_BONE_CANDIDATES}
+        for cand in HEAD_BONE_CANDIDATES:
+            for arm in armatures:
+                if cand in arm.pose.bones:
+                    return arm, cand
+        for arm in armatures:
+            for pb in arm.pose.bones:
+                if pb.name.lower() in low:
+                    return arm, pb.name
+    return None, None
+
+
+def find_targets(mapping, head_mode: str | None = None, bone: str | None = None, armature=None, meshes=None,
+                 head_object=None) -> Targets:
+    """Choose the targets in the current file. Unspecified parts are found automatically: every mesh
+    with shape keys; the armature holding the mapping's head bone (preset mappings also try common
+    head bone names); with no rig, the head rotation goes to the object level (noted)."""
+    t = Targets()
+    mode = head_mode or mapping.head.target
+    wanted_bone = bone or mapping.head.bone
+    objs = list(bpy.context.scene.objects) if bpy.context.scene else list(bpy.data.objects)
+    t.meshes = list(meshes) if meshes else [o for o in objs if o.type == "MESH" and o.data.shape_keys is not None]
+    arms = [armature] if armature is not None else [o for o in objs if o.type == "ARMATURE"]
+    if mode == "bone":
+        arm, b = _find_bone(arms, wanted_bone, allow_candidates=(bone is None and not mapping.source_file))
+        if arm is not None:
+            t.armature, t.bone = arm, b
+            if b != wanted_bone:
+                t.notes.append(f"head bone '{wanted_bone}' not found; using '{b}' of '{arm.name}'")
+        elif arms:
+            t.armature = arms[0]
+            t.bone = wanted_bone
+        else:
+            mode = "object"
+            t.notes.append("no armature: the head rotation is applied at object level")
+    elif armature is not None:
+        t.armature = armature
+    if mode == "object":
+        t.head_object = head_object or _object_head_target(t.meshes, objs)
+    t.head_mode = mode
+    return t
+
+
+def _object_head_target(meshes, objs):
+    """The object to rotate for an object-level head: the top parent of the first keyed mesh."""
+    base = meshes[0] if meshes else next((o for o in objs if o.type == "MESH"), None)
+    while base is not None and base.parent is not None:
+        base = base.parent
+    return base
+
+
+def apply_input(info, mapping, targets: Targets, options: M.Options | None = None, ranges=None,
+                scene_start: int = 1, action_name: str | None = None, set_scene_range: bool = False):
+    """Evaluate ``mapping`` on ``info`` and write the Action. Returns ``(ApplyReport, Evaluation)``."""
+    if ranges is None:
+        ranges = ranges_for(targets.meshes)
+    m = mapping
+    if targets.head_mode != m.head.target or (targets.bone and targets.bone != m.head.bone):
+        m = m.with_head(target=targets.head_mode, bone=targets.bone or m.head.bone)
+    ev = m.evaluate(info.clip, ranges, head_quaternion=info.head_quaternion, options=options)
+    scene = bpy.context.scene
+    name = action_name or f"facecore_{info.clip.name}"
+    report = animation.apply_evaluation(ev, meshes=targets.meshes, armature=targets.armature,
+                                        head_object=targets.head_object, scene=scene, scene_start=scene_start,
+                                        action_name=name)
+    if set_scene_range:
+        scene.frame_start = int(round(report.frame_start))
+        scene.frame_end = int(round(report.frame_end))
+        fps = float(info.clip.fps)
+        if abs(fps - round(fps)) < 1e-6:
+            scene.render.fps, scene.render.fps_base = int(round(fps)), 1.0
+        else:
+            scene.render.fps, scene.render.fps_base = int(round(fps * 1.001)), 1.001
+    return report, ev
+
+
+def open_avatar(path) -> None:
+    p = Path(path)
+    if not p.is_file():
+        raise AvatarError(f"{p}: no such avatar file")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+    except RuntimeError as exc:
+        raise AvatarError(f"{p}: not a readable .blend file ({str(exc).strip()})") from exc
+
+
+def save_blend(path) -> Path:
+    p = Path(path).resolve()
+    p.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(p), check_existing=False, compress=True)
+    return p
+
+
+def export(path) -> Path:
+    """Export the current file to glTF (.glb/.gltf) or FBX (.fbx), with animation."""
+    p = Path(path).resolve()
+    p.parent.mkdir(parents=True, exist_ok=True)
+    s = p.suffix.lower()
+    if s in (".glb", ".gltf"):
+        bpy.ops.export_scene.gltf(filepath=str(p), export_format="GLB" if s == ".glb" else "GLTF_SEPARATE",
+                                  export_animations=True, export_morph=True, export_skins=True)
+    elif s == ".fbx":
+        bpy.ops.export_scene.fbx(filepath=str(p), bake_anim=True, add_leaf_bones=False)
+    else:
+        raise ValueError(f"{p}: unknown export format '{s}' (use .glb, .gltf or .fbx)")
+    return p
+
+
+def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=None, options: M.Options | None = None,
+                  head_mode: str | None = None, bone: str | None = None, track_video=None, scene_start: int = 1) -> dict:
+    """Open ``avatar``, apply ``input_path`` (clip / TRACK.npz / video via ``track_video``), save ``out``.
+    Returns a JSON-able report. Raises ``AvatarError``, ``facecore.retarget.inputs.InputError`` or
+    ``MappingError`` with messages naming the file."""
+    from facecore.retarget import inputs
+
+    t0 = time.perf_counter()
+    info = inputs.load(input_path, track_video=track_video)
+    open_avatar(avatar)
+    targets = find_targets(_mapping(mapping, None), head_mode=head_mode, bone=bone)
+    ranges = ranges_for(targets.meshes)
+    m = _mapping(mapping, ranges)
+    targets = find_targets(m, head_mode=head_mode, bone=bone)
+    report, _ev = apply_input(info, m, targets, options=options, ranges=ranges, scene_start=scene_start,
+                              set_scene_range=True)
+    outp = save_blend(out)
+    outputs = {"blend": str(outp)}
+    if export_path:
+        outputs["export"] = str(export(export_path))
+    return {"input": str(input_path), "avatar": str(avatar), "mapping": m.name, **info.stats(),
+            "outputs": outputs, "apply": report.to_json_dict(), "warnings": report.warnings(),
+            "notes": info.notes + targets.notes, "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _mapping(spec: str, ranges):
+    if spec == "fap" and ranges is None:
+        # a placeholder for target discovery only; evaluate() needs the real ranges
+        return M.Mapping(name="fap", channels=[], head=M.HeadSpec("bone", "head"))
+    return M.resolve(spec, ranges)
+
+
+def build_avatar_file(out, synthetic: bool | None = None) -> dict:
+    """``facecore avatar``: an empty file with the demo avatar, saved to ``out``."""
+    from . import avatar
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    res = avatar.build_demo_avatar(bpy.context.scene, synthetic=synthetic)
+    add_camera_and_light(bpy.context.scene, res)
+    p = save_blend(out)
+    return {"out": str(p), "source": res.source, "shape_keys": res.n_shape_keys,
+            "objects": [o.name for o in res.parts] + [res.armature.name], "bone": res.bone}
+
+
+def add_camera_and_light(scene, res):
+    """A frontal camera framing the head and a sun light (for renders of the demo avatar)."""
+    import mathutils
+
+    mesh = res.mesh
+    co = [mesh.matrix_world @ v.co for v in mesh.data.vertices]
+    lo = mathutils.Vector((min(c.x for c in co), min(c.y for c in co), min(c.z for c in co)))
+    hi = mathutils.Vector((max(c.x for c in co), max(c.y for c in co), max(c.z for c in co)))
+    centre = (lo + hi) / 2
+    size = max(hi.x - lo.x, hi.z - lo.z)
+    cam_data = bpy.data.cameras.new("facecore_camera")
+    cam_data.lens = 50.0
+    cam = bpy.data.objects.new("facecore_camera", cam_data)
+    scene.collection.objects.link(cam)
+    dist = 1.4 * size * cam_data.lens / cam_data.sensor_width
+    cam.location = (centre.x, centre.y - dist - (hi.y - lo.y), centre.z)
+    cam.rotation_euler = (1.5707963, 0.0, 0.0)  # looking along +Y at the face
+    scene.camera = cam
+    sun = bpy.data.objects.new("facecore_sun", bpy.data.lights.new("facecore_sun", "SUN"))
+    sun.rotation_euler = (1.1, 0.0, -0.4)
+    scene.collection.objects.link(sun)

@@ -1,0 +1,121 @@
+"""``facecore retarget (VIDEO | TRACK.npz | CLIP.fap) --avatar AVATAR.blend --out OUT.blend``.
+
+Tracks a video (``facecore track``; the track is cached as ``OUT.track.npz`` and reused), converts it to
+FAPs, evaluates the channel mapping (``--mapping fap|arkit|FILE.json``) and writes a NEW Action onto the
+avatar (head rotation on the head bone in its local space, or at object level for a rig-less avatar;
+shape-key values), keeps any existing animation, saves OUT.blend and optionally exports glTF/FBX.
+Missing keys/bones of the avatar are reported, not fatal.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+HELP = "apply a video, track or FAP clip to an avatar .blend (head rotation + shape keys)"
+
+
+def add_arguments(p):
+    p.add_argument("input", metavar="INPUT", help="a video, a TRACK.npz or a .fap/.csv/.json FAP clip")
+    p.add_argument("--avatar", required=True, metavar="AVATAR.blend", help="the avatar .blend (not modified)")
+    p.add_argument("--out", required=True, metavar="OUT.blend", help="output .blend")
+    p.add_argument("--mapping", default="fap", help="fap (default), arkit or a JSON mapping file")
+    p.add_argument("--export", metavar="OUT.glb|OUT.fbx", help="also export glTF (.glb/.gltf) or FBX")
+    add_apply_options(p)
+    p.add_argument("--report", metavar="REPORT.json", help="write the report as JSON here")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def add_apply_options(p):
+    p.add_argument("--head", choices=("bone", "object", "none"), help="head rotation target (default: mapping's)")
+    p.add_argument("--bone", help="head bone name (default: the mapping's, then common head bone names)")
+    p.add_argument("--smoothing", type=float, default=0.0, help="temporal smoothing 0..1 (default 0)")
+    p.add_argument("--gain", type=float, default=1.0, help="gain on every shape-key channel (default 1)")
+    p.add_argument("--neutral", type=int, nargs=2, metavar=("FIRST", "LAST"),
+                   help="clip frames of a neutral expression (subtracted)")
+    p.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), help="clip frames to apply")
+    p.add_argument("--start", type=int, default=1, help="scene frame of the first applied frame (default 1)")
+
+
+def options_from_args(args):
+    from facecore.cli import UserError
+    from facecore.retarget.mapping import Options
+
+    if not 0.0 <= args.smoothing <= 1.0:
+        raise UserError(f"--smoothing must be in 0..1, got {args.smoothing}")
+    if args.gain < 0:
+        raise UserError(f"--gain must be >= 0, got {args.gain}")
+    return Options(gain=args.gain, smoothing=args.smoothing,
+                   neutral=tuple(args.neutral) if args.neutral else None,
+                   frame_range=tuple(args.frames) if args.frames else None)
+
+
+def video_tracker(cache_path: Path):
+    """``track_video(path) -> Track`` running ``facecore track`` in a subprocess, cached at ``cache_path``."""
+    from facecore.cli import UserError
+
+    def track_video(video):
+        from facecore.track.trackfile import Track, TrackFileError
+
+        if cache_path.is_file() and cache_path.stat().st_mtime >= Path(video).stat().st_mtime:
+            try:
+                return Track.load(cache_path)
+            except TrackFileError:
+                pass
+        try:
+            import facecore.cli.track  # noqa: F401 - only to know the subcommand exists
+        except ImportError:
+            raise UserError(f"{video}: tracking is not available in this build (no 'facecore track'); "
+                            "give a TRACK.npz or a .fap clip") from None
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        proc = subprocess.run([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path)],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            msg = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+            raise UserError(f"{video}: tracking failed: {msg}")
+        return Track.load(cache_path)
+
+    return track_video
+
+
+def run(args) -> int:
+    from facecore.cli import UserError
+    from facecore.retarget.inputs import InputError, kind_of
+    from facecore.retarget.mapping import MappingError
+
+    opts = options_from_args(args)
+    out = Path(args.out)
+    if out.suffix.lower() != ".blend":
+        raise UserError(f"{out}: --out must be a .blend file")
+    if args.export and Path(args.export).suffix.lower() not in (".glb", ".gltf", ".fbx"):
+        raise UserError(f"{args.export}: --export must end in .glb, .gltf or .fbx")
+    try:
+        kind = kind_of(args.input)
+    except InputError as exc:
+        raise UserError(str(exc)) from None
+    tracker = video_tracker(out.with_suffix(".track.npz")) if kind == "video" else None
+
+    from facecore_blender import pipeline  # imports bpy
+
+    try:
+        rep = pipeline.retarget_file(args.input, args.avatar, out, mapping=args.mapping, export_path=args.export,
+                                     options=opts, head_mode=args.head, bone=args.bone, track_video=tracker,
+                                     scene_start=args.start)
+    except (InputError, MappingError, pipeline.AvatarError) as exc:
+        raise UserError(str(exc)) from None
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(json.dumps(rep, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        a = rep["apply"]
+        print(f"wrote {rep['outputs']['blend']}: action '{a['action']}', {a['n_frames']} frames, "
+              f"{len(a['keys'])} shape key channels, head: {a['head']}")
+        for w in rep["warnings"] + rep["notes"]:
+            print(f"  note: {w}")
+        if "export" in rep["outputs"]:
+            print(f"exported {rep['outputs']['export']}")
+    return 0

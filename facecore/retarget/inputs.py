@@ -1,0 +1,146 @@
+"""Load what ``facecore retarget`` / the add-on's Apply consume: a FAP clip and, when the input is a
+track, its head quaternions.
+
+* ``CLIP.fap`` / ``.csv`` / ``.json``: read with ``facecore.fap.fapfile.read``; head rotation from FAPs 48-50.
+* ``TRACK.npz``: ``facecore.track.trackfile.Track``. Its head rotation is the track's quaternion (camera
+  frame, converted by ``mapping``); its ARKit weights are the track's expression coefficients of the 52
+  ARKit units (``expression_names``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
+  the FAP stage's estimator (``facecore.fap.estimate.clip_from_track``) when it is available; without it
+  the clip carries only head FAPs and ARKit weights (``InputInfo.notes`` says so).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .mapping import ARKIT_NAMES
+from .names import canonical
+
+CLIP_SUFFIXES = (".fap", ".csv", ".json")
+TRACK_SUFFIXES = (".npz",)
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
+
+
+class InputError(ValueError):
+    """An input file that cannot be used; the message names the file."""
+
+
+@dataclass
+class InputInfo:
+    path: str
+    kind: str  # "clip", "track", "video"
+    clip: object  # FapClip
+    head_quaternion: np.ndarray | None = None  # (F, 4) camera-frame track quaternions, or None
+    track: object | None = None
+    notes: list = field(default_factory=list)
+
+    def stats(self) -> dict:
+        c = self.clip
+        conf = np.asarray(c.confidence, dtype=np.float64)
+        if self.track is not None:
+            tracked = float(np.mean(self.track.usable())) if self.track.n_frames else 0.0
+        else:
+            tracked = float(np.mean(c.mask.any(axis=1))) if c.n_frames else 0.0
+        return {"frames": int(c.n_frames), "fps": float(c.fps), "tracked_fraction": round(tracked, 4),
+                "mean_confidence": round(float(np.nanmean(conf)), 4) if len(conf) else None}
+
+
+def kind_of(path) -> str:
+    s = Path(path).suffix.lower()
+    if s in CLIP_SUFFIXES:
+        return "clip"
+    if s in TRACK_SUFFIXES:
+        return "track"
+    if s in VIDEO_SUFFIXES:
+        return "video"
+    raise InputError(f"{path}: unknown input type '{s}' (expected a video, TRACK.npz or a .fap/.csv/.json clip)")
+
+
+def clip_from_track_basic(track, name: str = ""):
+    """A ``FapClip`` from a ``Track`` without the FAP estimator: FAPs 48-50 from ``rotation_deg`` (AU) and
+    the ARKit weights from the expression coefficients named like ARKit units."""
+    from facecore.fap.clip import N_FAPS, FapClip
+
+    n = track.n_frames
+    values = np.zeros((n, N_FAPS))
+    mask = np.zeros((n, N_FAPS), dtype=bool)
+    rd = np.asarray(track.rotation_deg, dtype=np.float64)
+    ok = np.isfinite(rd).all(axis=1) & track.usable(0.0)
+    values[ok, 47:50] = np.radians(rd[ok]) / 1e-5
+    mask[ok, 47:50] = True
+    arkit, names = None, []
+    exp_names = list(track.expression_names)
+    canon = {canonical(e): i for i, e in enumerate(exp_names)}
+    cols = [(a, canon[canonical(a)]) for a in ARKIT_NAMES if canonical(a) in canon]
+    if cols:
+        names = [a for a, _ in cols]
+        arkit = np.asarray(track.expression, dtype=np.float64)[:, [i for _, i in cols]]
+        arkit = np.where(ok[:, None], np.clip(arkit, 0.0, 1.0), np.nan)
+    return FapClip(name=name or Path(track.video).stem or "track", fps=float(track.fps),
+                   frames=np.asarray(track.frame), values=values, mask=mask,
+                   confidence=np.nan_to_num(np.asarray(track.confidence, dtype=np.float64)),
+                   arkit=arkit, arkit_names=names)
+
+
+def _estimator():
+    try:
+        from facecore.fap import estimate  # the FAP stage's Track -> FapClip
+    except ImportError:
+        return None
+    return getattr(estimate, "clip_from_track", None)
+
+
+def from_track(track, path: str = "", notes: list | None = None):
+    """``FapClip`` for a ``Track``: the FAP estimator's when available, else ``clip_from_track_basic``."""
+    notes = notes if notes is not None else []
+    est = _estimator()
+    basic = clip_from_track_basic(track, name=Path(path).stem if path else "")
+    if est is None:
+        notes.append("FAP estimation from a track is not available (facecore.fap.estimate.clip_from_track); "
+                     "the clip carries head rotation and ARKit weights only")
+        return basic
+    clip = est(track)
+    if clip.arkit is None and basic.arkit is not None:
+        clip.arkit, clip.arkit_names = basic.arkit, basic.arkit_names
+    return clip
+
+
+def load(path, track_video=None) -> InputInfo:
+    """Load ``path`` (clip or TRACK.npz). A video needs ``track_video(path) -> Track`` (the tracker)."""
+    p = Path(path)
+    kind = kind_of(p)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    notes: list = []
+    if kind == "clip":
+        from facecore.fap import fapfile
+
+        try:
+            clip = fapfile.read(p)
+        except (ValueError, OSError) as exc:
+            raise InputError(str(exc) if str(p) in str(exc) else f"{p}: {exc}") from exc
+        if clip.n_frames == 0:
+            raise InputError(f"{p}: the clip has no frames")
+        return InputInfo(str(p), kind, clip, notes=notes)
+    if kind == "track":
+        from facecore.track.trackfile import Track
+
+        try:
+            track = Track.load(p)
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+        if track.n_frames == 0:
+            raise InputError(f"{p}: the track has no frames")
+        clip = from_track(track, str(p), notes)
+        return InputInfo(str(p), kind, clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
+                         track=track, notes=notes)
+    if track_video is None:
+        raise InputError(f"{p}: tracking a video is not available in this build (facecore.track); "
+                         "give a TRACK.npz or a .fap clip")
+    track = track_video(p)
+    clip = from_track(track, str(p), notes)
+    return InputInfo(str(p), "video", clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
+                     track=track, notes=notes)

@@ -1,0 +1,303 @@
+"""Headless bpy 5.0 tests of retargeting: ``facecore avatar`` / ``facecore retarget`` in-process, then the
+saved .blend is re-opened and evaluated at several frames. Synthetic inputs with known ground truth:
+FAP clips with ramps, tracks with known quaternions, and the synthetic stand-in avatar
+(``facecore.retarget.avatar_spec.synthetic_sources``) until the real head model is built."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from facecore.cli import main as cli
+from facecore.fap import fapfile
+from facecore.fap.clip import FapClip
+from facecore.retarget import rotation as rot
+
+FRAMES_TO_CHECK = (1, 7, 20, 33, 40)
+
+
+def fap_clip(n=40):
+    values = np.zeros((n, 68))
+    mask = np.zeros((n, 68), bool)
+    values[:, 2] = np.round(np.linspace(0, 1000, n))  # open_jaw
+    values[:, 4] = np.round(np.linspace(-450, 450, n))  # raise_b_midlip (bidirectional)
+    values[:, 18] = np.round(900 * np.sin(np.linspace(0, 3, n)))  # close_t_l_eyelid
+    values[:, 47] = np.round(np.linspace(-20000, 25000, n))  # head_pitch AU
+    values[:, 48] = np.round(np.linspace(30000, -40000, n))  # head_yaw
+    values[:, 49] = np.round(np.linspace(-10000, 8000, n))  # head_roll
+    mask[:, [2, 4, 18, 47, 48, 49]] = True
+    return FapClip("ramps", 25.0, np.arange(n), values, mask)
+
+
+def synthetic_track(n=40, seed=1):
+    from facecore.track.trackfile import Track
+
+    rng = np.random.default_rng(seed)
+    eul = np.column_stack([np.linspace(-15, 20, n), np.linspace(25, -35, n), rng.uniform(-10, 10, n)])
+    H = rot.euler_to_head_rotation(*np.radians(eul).T)
+    q = rot.matrix_to_quat(rot.R0_FRONTAL @ H)
+    q[5] = np.nan  # a lost frame
+    status = np.zeros(n, np.int8)
+    status[5] = 2
+    names = ["jawOpen", "eyeBlinkLeft", "mh:smile"]
+    expr = np.column_stack([np.linspace(0, 1, n), np.linspace(1, 0, n), np.zeros(n)]).astype(np.float32)
+    return Track(video="synthetic.mp4", fps=25.0, width=640, height=480, focal_px=800.0, frame=np.arange(n),
+                 time=np.arange(n) / 25.0, status=status, confidence=np.full(n, 0.9, np.float32), quaternion=q,
+                 rotation_deg=eul, translation=np.tile([0, 0, 600.0], (n, 1)),
+                 expression=expr, identity=np.zeros(4, np.float32),
+                 landmarks=np.zeros((n, 68, 2), np.float32), expression_names=names), H
+
+
+def world_rotation(bpy, rig, bone):
+    from facecore_blender.animation import world_head_rotation
+
+    return np.array(world_head_rotation(rig, bone))
+
+
+@pytest.fixture
+def avatar_file(bpy_clean, tmp_path):
+    path = tmp_path / "avatar.blend"
+    assert cli(["avatar", "--out", str(path), "--synthetic"]) == 0
+    return path
+
+
+def stored_ranges(bpy):
+    ob = bpy.data.objects["facecore_head"]
+    return {int(k): v for k, v in json.loads(ob["facecore_fap_ranges"]).items()}
+
+
+def test_retarget_fap_clip_keys_and_head_bone(bpy_clean, avatar_file, tmp_path):
+    bpy = bpy_clean
+    clip = fap_clip()
+    fapfile.write_fap(clip, tmp_path / "ramps.fap")
+    out = tmp_path / "out.blend"
+    assert cli(["retarget", str(tmp_path / "ramps.fap"), "--avatar", str(avatar_file), "--out", str(out),
+                "--report", str(tmp_path / "rep.json")]) == 0
+    rep = json.loads((tmp_path / "rep.json").read_text())
+    assert rep["apply"]["head"].startswith("bone 'head'")
+    assert sorted(rep["apply"]["keys"]) == ["close_t_l_eyelid", "open_jaw", "raise_b_midlip"]
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    ranges = stored_ranges(bpy)
+    head = bpy.data.objects["facecore_head"]
+    rig = bpy.data.objects["facecore_rig"]
+    kb = head.data.shape_keys.key_blocks
+    assert kb["raise_b_midlip"].slider_min < 0  # bidirectional key may go negative
+    scene = bpy.context.scene
+    assert (scene.frame_start, scene.frame_end) == (1, 40)
+    for f in FRAMES_TO_CHECK:
+        scene.frame_set(f)
+        i = f - 1
+        for k, name in ((3, "open_jaw"), (5, "raise_b_midlip"), (19, "close_t_l_eyelid")):
+            lo, hi = ranges[k]
+            want = np.clip(clip.values[i, k - 1] / hi, min(0, lo / hi), 1.0)
+            assert kb[name].value == pytest.approx(want, abs=1e-5), (f, name)
+        H = rot.euler_to_head_rotation(*(clip.values[i, 47:50] * 1e-5))
+        np.testing.assert_allclose(world_rotation(bpy, rig, "head"), rot.head_to_blender(H), atol=1e-4)
+    # an unmapped key keeps its value
+    assert kb["open_jaw"].value > 0 and kb["stretch_l_cornerlip"].value == 0.0
+
+
+def test_retarget_track_head_matches_track_within_1e4(bpy_clean, avatar_file, tmp_path):
+    bpy = bpy_clean
+    track, H = synthetic_track()
+    track.save(tmp_path / "take.npz")
+    out = tmp_path / "take.blend"
+    assert cli(["retarget", str(tmp_path / "take.npz"), "--avatar", str(avatar_file), "--out", str(out),
+                "--mapping", "arkit"]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy.data.objects["facecore_rig"]
+    kb = bpy.data.objects["facecore_head"].data.shape_keys.key_blocks
+    for f in (1, 4, 12, 30, 40):
+        bpy.context.scene.frame_set(f)
+        np.testing.assert_allclose(world_rotation(bpy, rig, "head"), rot.head_to_blender(H[f - 1]), atol=1e-4)
+        assert kb["jawOpen"].value == pytest.approx(track.expression[f - 1, 0], abs=1e-5)
+        assert kb["eyeBlinkLeft"].value == pytest.approx(track.expression[f - 1, 1], abs=1e-5)
+    # the lost frame 5 (scene frame 6) has no key: the rotation is interpolated between its neighbours
+    fc = [c for c in _fcurves(rig.animation_data) if c.data_path.endswith("rotation_quaternion")][0]
+    assert 6.0 not in [k.co[0] for k in fc.keyframe_points] and len(fc.keyframe_points) == 39
+
+
+def _fcurves(ad):
+    from bpy_extras import anim_utils
+
+    return list(anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves)
+
+
+def _rigify_like_avatar(bpy, with_rig=True, drop_half=False):
+    """A mesh with FAP keys (from the synthetic spec) and, optionally, a Rigify-style rig whose head
+    bone ``DEF-head`` has a roll and points forward instead of up, under a rotated ``DEF-neck``."""
+    from facecore.retarget.avatar_spec import build_spec, synthetic_sources
+    from facecore_blender import avatar
+
+    model, fdt = synthetic_sources()
+    spec = build_spec(model, fdt)
+    res = avatar.build(spec)
+    rig = res.armature
+    for ob in res.parts:
+        ob.parent = None
+        ob.modifiers.clear()
+    bpy.data.objects.remove(rig)
+    if drop_half:
+        head = res.mesh
+        names = [k.name for k in head.data.shape_keys.key_blocks][1:]
+        for nm in names[::2]:
+            head.shape_key_remove(head.data.shape_keys.key_blocks[nm])
+    if not with_rig:
+        return res.mesh, None
+    arm = bpy.data.armatures.new("RIG")
+    rig = bpy.data.objects.new("RIG", arm)
+    bpy.context.scene.collection.objects.link(rig)
+    rig.location = (0.3, -0.2, 0.1)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    neck = arm.edit_bones.new("DEF-neck")
+    neck.head, neck.tail, neck.roll = (0, 0.05, -0.15), (0, 0.02, -0.08), 0.3
+    hb = arm.edit_bones.new("DEF-head")
+    hb.head, hb.tail, hb.roll = (0, 0.02, -0.08), (0.02, -0.12, -0.06), 1.1
+    hb.parent = neck
+    bpy.ops.object.mode_set(mode="OBJECT")
+    res.mesh.parent = rig
+    return res.mesh, rig
+
+
+def test_rigify_style_rig_gives_same_world_rotation(bpy_clean, tmp_path):
+    bpy = bpy_clean
+    _rigify_like_avatar(bpy)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "rigify.blend"))
+    track, H = synthetic_track()
+    track.save(tmp_path / "take.npz")
+    mapping = tmp_path / "rigify.json"
+    mapping.write_text(json.dumps({"facecore_mapping": 1, "extends": "arkit",
+                                   "head": {"target": "bone", "bone": "DEF-head"}}))
+    out = tmp_path / "out.blend"
+    assert cli(["retarget", str(tmp_path / "take.npz"), "--avatar", str(tmp_path / "rigify.blend"),
+                "--out", str(out), "--mapping", str(mapping)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy.data.objects["RIG"]
+    # bone axes differ from the world axes: the local quaternion is not the world rotation ...
+    bpy.context.scene.frame_set(40)
+    local = np.array(rig.pose.bones["DEF-head"].rotation_quaternion.to_matrix())
+    assert np.abs(local - rot.head_to_blender(H[39])).max() > 0.1
+    # ... but the world-space head rotation is the tracked one
+    for f in (1, 10, 25, 40):
+        bpy.context.scene.frame_set(f)
+        np.testing.assert_allclose(world_rotation(bpy, rig, "DEF-head"), rot.head_to_blender(H[f - 1]), atol=1e-4)
+
+
+def test_mesh_only_avatar_gets_object_level_rotation(bpy_clean, tmp_path):
+    bpy = bpy_clean
+    head, _ = _rigify_like_avatar(bpy, with_rig=False)
+    head.rotation_euler = (0.0, 0.0, 0.4)  # an avatar already turned in the scene
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "mesh.blend"))
+    track, H = synthetic_track()
+    track.save(tmp_path / "take.npz")
+    out = tmp_path / "out.blend"
+    assert cli(["retarget", str(tmp_path / "take.npz"), "--avatar", str(tmp_path / "mesh.blend"),
+                "--out", str(out), "--mapping", "arkit", "--report", str(tmp_path / "r.json")]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["apply"]["head"] == "object 'facecore_head'"
+    assert any("object level" in n for n in rep["notes"])
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    ob = bpy.data.objects["facecore_head"]
+    R0 = np.array(__import__("mathutils").Euler((0.0, 0.0, 0.4)).to_matrix())
+    for f in (1, 13, 40):
+        bpy.context.scene.frame_set(f)
+        Rw = np.array(ob.matrix_world.to_3x3())
+        # the object turns by the head rotation in its own (avatar) frame
+        np.testing.assert_allclose(R0.T @ Rw, rot.head_to_blender(H[f - 1]), atol=1e-4)
+
+
+def test_missing_half_the_keys_are_listed_and_the_rest_applied(bpy_clean, tmp_path):
+    bpy = bpy_clean
+    head, _ = _rigify_like_avatar(bpy, with_rig=True, drop_half=True)
+    have = {k.name for k in head.data.shape_keys.key_blocks}
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "half.blend"))
+    n, K = 30, 68
+    values = np.zeros((n, K))
+    mask = np.zeros((n, K), bool)
+    from facecore.fap.synthetic import FAP_IDS, _range
+
+    for k in FAP_IDS:  # every FAP of the table, value = 0.5 * upper bound
+        values[:, k - 1] = 0.5 * _range(k)[1]
+        mask[:, k - 1] = True
+    fapfile.write_fap(FapClip("all", 25.0, np.arange(n), values, mask), tmp_path / "all.fap")
+    out = tmp_path / "out.blend"
+    assert cli(["retarget", str(tmp_path / "all.fap"), "--avatar", str(tmp_path / "half.blend"), "--out", str(out),
+                "--head", "none", "--report", str(tmp_path / "r.json")]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    from facecore.fap import table
+
+    all_names = {table.info(k).name for k in FAP_IDS}
+    missing = set(rep["apply"]["missing_keys"])
+    assert missing == all_names - have and len(missing) == len(all_names) // 2
+    assert set(rep["apply"]["keys"]) == all_names & have
+    assert any("lacks" in w for w in rep["warnings"])
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    bpy.context.scene.frame_set(10)
+    kb = bpy.data.objects["facecore_head"].data.shape_keys.key_blocks
+    for nm in all_names & have:
+        assert kb[nm].value == pytest.approx(0.5, abs=2e-3), nm  # .fap stores integers
+
+
+def test_existing_animation_survives(bpy_clean, avatar_file, tmp_path):
+    bpy = bpy_clean
+    bpy.ops.wm.open_mainfile(filepath=str(avatar_file))
+    rig = bpy.data.objects["facecore_rig"]
+    head = bpy.data.objects["facecore_head"]
+    # existing animation: the rig walks along x (object location), the jaw key opens once
+    rig.location = (0, 0, 0)
+    rig.keyframe_insert("location", index=0, frame=1)
+    rig.location = (2.0, 0, 0)
+    rig.keyframe_insert("location", index=0, frame=41)
+    kb = head.data.shape_keys.key_blocks["open_jaw"]
+    kb.value = 0.7
+    kb.keyframe_insert("value", frame=1)
+    old_rig_action = rig.animation_data.action.name
+    old_key_action = head.data.shape_keys.animation_data.action.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "animated.blend"))
+
+    fapfile.write_fap(fap_clip(), tmp_path / "ramps.fap")
+    out = tmp_path / "out.blend"
+    assert cli(["retarget", str(tmp_path / "ramps.fap"), "--avatar", str(tmp_path / "animated.blend"),
+                "--out", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy.data.objects["facecore_rig"]
+    key = bpy.data.objects["facecore_head"].data.shape_keys
+    for ad, old in ((rig.animation_data, old_rig_action), (key.animation_data, old_key_action)):
+        assert ad.action.name != old
+        act = bpy.data.actions[old]
+        assert act.use_fake_user
+        tracks = [t for t in ad.nla_tracks if t.name.startswith("facecore: previous")]
+        assert tracks and tracks[0].strips[0].action == act
+    # the walk (a channel the new action does not touch) still plays through the NLA
+    bpy.context.scene.frame_set(21)
+    assert rig.location.x == pytest.approx(1.0, abs=1e-4)
+    # and the new face animation is on top
+    assert key.key_blocks["open_jaw"].value == pytest.approx(fap_clip().values[20, 2] / 1024.0, abs=1e-3)
+
+
+def test_retarget_errors_name_the_file(bpy_clean, avatar_file, tmp_path, capsys):
+    bad = tmp_path / "corrupt.blend"
+    bad.write_bytes(b"not a blend file at all")
+    fapfile.write_fap(fap_clip(5), tmp_path / "c.fap")
+    assert cli(["retarget", str(tmp_path / "c.fap"), "--avatar", str(bad), "--out", str(tmp_path / "o.blend")]) == 2
+    assert str(bad) in capsys.readouterr().err
+    (tmp_path / "bad.fap").write_text("2.1 x 25 1\n1 1 1\n")
+    assert cli(["retarget", str(tmp_path / "bad.fap"), "--avatar", str(avatar_file),
+                "--out", str(tmp_path / "o.blend")]) == 2
+    assert "bad.fap" in capsys.readouterr().err
+    assert cli(["retarget", str(tmp_path / "c.fap"), "--avatar", str(avatar_file), "--out", str(tmp_path / "o.blend"),
+                "--mapping", str(tmp_path / "nope.json")]) == 2
+    assert "nope.json" in capsys.readouterr().err
+
+
+def test_export_glb_and_fbx(bpy_clean, avatar_file, tmp_path):
+    fapfile.write_fap(fap_clip(10), tmp_path / "c.fap")
+    for ext in ("glb", "fbx"):
+        out = tmp_path / f"o.{ext}"
+        assert cli(["retarget", str(tmp_path / "c.fap"), "--avatar", str(avatar_file),
+                    "--out", str(tmp_path / "o.blend"), "--export", str(out)]) == 0
+        assert out.stat().st_size > 1000
