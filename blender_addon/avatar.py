@@ -127,8 +127,10 @@ def build_demo_avatar(scene=None, synthetic: bool | None = None) -> AvatarResult
         spec = S.build_spec(model, fdt, source="synthetic (facecore.fap.synthetic grid)")
     else:
         try:
-            model, fdt = S.real_sources()
+            model, fdt, notes = S.real_sources()
             spec = S.build_spec(model, fdt)
+            if notes:
+                spec.source += "; " + "; ".join(notes)
         except RuntimeError as exc:
             if synthetic is False:
                 raise

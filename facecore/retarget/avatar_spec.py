@@ -32,6 +32,7 @@ MATERIALS = {  # name -> RGBA base colour (linear)
     "facecore_eye": (0.92, 0.92, 0.90, 1.0),
     "facecore_teeth": (0.90, 0.88, 0.80, 1.0),
     "facecore_tongue": (0.70, 0.25, 0.25, 1.0),
+    "facecore_lashes": (0.05, 0.04, 0.03, 1.0),
 }
 
 
@@ -68,9 +69,12 @@ class AvatarSpec:
 def build_spec(model, fdt, source: str = "") -> AvatarSpec:
     """Arrays of the demo avatar from a head model and an FDT (duck-typed, see the module docstring)."""
     mean = np.asarray(model.mean, dtype=np.float64)
-    basis = np.asarray(fdt.basis, dtype=np.float64)
-    ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
-    ranges = np.asarray(fdt.ranges, dtype=np.float64).reshape(len(ids), 2)
+    if fdt is None:  # no FDT yet: ARKit-named keys only
+        ids, ranges, basis = [], np.zeros((0, 2)), np.zeros((0, len(mean), 3))
+    else:
+        basis = np.asarray(fdt.basis, dtype=np.float64)
+        ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
+        ranges = np.asarray(fdt.ranges, dtype=np.float64).reshape(len(ids), 2)
     if basis.shape != (len(ids), len(mean), 3):
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
@@ -97,7 +101,7 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
     parts = [head]
     helper_exp = getattr(model, "helper_exp_basis", {}) or {}
     for hname, (verts, tris) in sorted((getattr(model, "helpers", {}) or {}).items()):
-        mat = ("facecore_eye" if "eye" in hname else "facecore_teeth" if "teeth" in hname or "tooth" in hname
+        mat = ("facecore_lashes" if "lash" in hname else "facecore_eye" if "eye" in hname else "facecore_teeth" if "teeth" in hname or "tooth" in hname
                else "facecore_tongue" if "tongue" in hname else "facecore_skin")
         v = np.asarray(verts, dtype=np.float64)
         part = MeshPart(f"facecore_{hname}", to_blender(v), np.asarray(tris, dtype=np.int64), mat)
@@ -187,22 +191,22 @@ def _sphere(centre, radius, n_lat=8, n_lon=12):
 
 
 def real_sources():
-    """``(model, fdt)`` from ``facecore.model.load()`` and ``facecore.fdt.load()``; raises RuntimeError
-    naming what is missing."""
+    """``(model, fdt, notes)`` from ``facecore.model.load()`` and ``facecore.fdt.load()``. Raises
+    RuntimeError when the model is missing; a missing FDT gives ``fdt = None`` (ARKit keys only) and a note."""
     try:
         from facecore import model as _model
     except ImportError as exc:
         raise RuntimeError(f"the head model module is not available ({exc})") from exc
     try:
-        from facecore import fdt as _fdt
-    except ImportError as exc:
-        raise RuntimeError(f"the FDT module facecore.fdt is not available ({exc})") from exc
-    try:
         m = _model.load()
     except Exception as exc:  # ModelError: file missing
         raise RuntimeError(f"the head model could not be loaded: {exc}") from exc
+    notes = []
     try:
+        from facecore import fdt as _fdt
+
         f = _fdt.load()
-    except Exception as exc:
-        raise RuntimeError(f"the FDT could not be loaded: {exc}") from exc
-    return m, f
+    except Exception as exc:  # noqa: BLE001 - ImportError or a missing table
+        f = None
+        notes.append(f"no FAP-named keys: the FDT is not available ({exc})")
+    return m, f, notes
