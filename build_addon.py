@@ -5,8 +5,8 @@ What it does, in order:
 
 1. stages ``blender_addon/`` (the Blender glue, add-on id ``facecore``) into a temporary folder;
 2. builds an **unmodified** facecore wheel from this repository (``pip wheel --no-deps``, from a
-   clean copy of ``pyproject.toml``, ``README.md`` and ``facecore/`` including its package data
-   under ``facecore/data/``);
+   clean copy of the packaging files, ``facecore/`` including its package data under
+   ``facecore/data/``, and ``blender_addon/``, which setup.py also ships as ``facecore_blender``);
 3. downloads the **unmodified** binary wheels of facecore's run-time dependencies for Blender's
    Python (CPython 3.11, linux-x64, manylinux_2_28 or older, which is what Blender 5.0 on Linux
    runs on): ``opencv-python-headless``, ``scipy``, ``trimesh`` at the versions pinned in
@@ -136,10 +136,14 @@ def build_facecore_wheel(dest: Path) -> Path:
     with tempfile.TemporaryDirectory(prefix="facecore-wheel-src-") as tmp:
         src = Path(tmp) / "src"
         src.mkdir()
-        for name in ("pyproject.toml", "README.md"):
-            shutil.copy2(REPO / name, src / name)
-        shutil.copytree(REPO / "facecore", src / "facecore",
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
+        for name in ("pyproject.toml", "setup.py", "setup.cfg", "MANIFEST.in", "README.md"):
+            if (REPO / name).is_file():
+                shutil.copy2(REPO / name, src / name)
+        # setup.py also packages blender_addon/ (as facecore_blender, for the headless commands).
+        for name in ("facecore", "blender_addon"):
+            if (REPO / name).is_dir():
+                shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns(
+                    "__pycache__", "*.pyc", "*.egg-info", "wheels"))
         out = Path(tmp) / "out"
         _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
               "--disable-pip-version-check", "-q", "-w", str(out), str(src)], "building the facecore wheel")

@@ -38,7 +38,7 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 # pip prints one warning per package for local index folders this machine may lack; hide those.
 pip() { "$VENV/bin/python" -m pip "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
-pip install -q --upgrade pip 'setuptools>=68' wheel
+pip install -q 'pip>=23' 'setuptools>=77' wheel
 echo "setup: installing facecore and the pinned test/Blender environment into $VENV (first run: a few minutes)"
 pip install -q -r scripts/requirements-dev.txt
 pip install -q --no-deps --no-build-isolation -e .

@@ -67,10 +67,17 @@ def test_zip_contents_and_manifest(addon_zip):
     with zipfile.ZipFile(own_path) as wz:
         inside = set(wz.namelist())
     # Every module and every package-data file of the repository's facecore is in the wheel.
+    data_suffixes = {".json", ".npz", ".npy", ".csv", ".txt", ".gz"}
+    missing = []
     for p in (REPO / "facecore").rglob("*"):
-        if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc":
-            if p.suffix == ".py" or "data" in p.relative_to(REPO / "facecore").parts[:1]:
-                assert p.relative_to(REPO).as_posix() in inside, p
+        if not p.is_file() or "__pycache__" in p.parts or p.suffix == ".pyc":
+            continue
+        rel = p.relative_to(REPO / "facecore")
+        if p.suffix == ".py" or p.suffix in data_suffixes or "data" in rel.parts[:-1]:
+            if p.relative_to(REPO).as_posix() not in inside:
+                missing.append(str(rel))
+    assert not missing, f"not in the facecore wheel: {missing}"
+    assert "facecore/data/head_model.npz" in inside or not (REPO / "facecore/data/head_model.npz").exists()
 
 
 def test_validate_rejects_a_broken_manifest(tmp_path):
