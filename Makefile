@@ -4,7 +4,11 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test bench addon clean
+# Extra options: make test PYTEST_ARGS="-x tests/test_video.py"; make bench BENCH_ARGS="--only video --quick"
+PYTEST_ARGS ?=
+BENCH_ARGS ?=
+
+.PHONY: setup demo test bench addon samples clean
 
 setup:
 	@bash scripts/setup.sh
@@ -13,13 +17,16 @@ demo: setup
 	$(VENV)/bin/facecore demo --out out/demo
 
 test: setup
-	$(PY) -m pytest -q -ra --timeout=900
+	$(PY) -m pytest -q -ra --timeout=900 $(PYTEST_ARGS)
 
 bench: setup
-	$(PY) bench/run.py --out bench/results/latest.json
+	$(PY) bench/run.py --out bench/results/latest.json $(BENCH_ARGS)
 
 addon: setup
 	$(PY) build_addon.py --out dist
+
+samples: setup
+	$(VENV)/bin/facecore samples fetch --all
 
 clean:
 	rm -rf $(VENV) build dist out *.egg-info
