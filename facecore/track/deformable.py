@@ -1,0 +1,202 @@
+"""The deformable head model as the tracker sees it, and surface points on it.
+
+Head frame (MPEG-4: +x = the face's own left, +y up, +z forward), millimetres. A shape is
+``V = mean + sum_j a_id[j] id_basis[j] + sum_j a_exp[j] exp_basis[j]`` (V, 3). A *surface point* is a triangle
+(three vertex indices) with barycentric weights; it moves with the shape. Every 2D-3D correspondence of the
+tracker (semantic landmark, silhouette sample, interest point) is such a surface point.
+
+``DeformableModel.from_head_model(m)`` adapts the object returned by ``facecore.model.load()``;
+``facecore.track.synthetic`` builds one with known bases for tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class DeformableModel:
+    mean: np.ndarray  # (V, 3) mm
+    triangles: np.ndarray  # (F, 3) int vertex indices, counter-clockwise seen from outside
+    id_basis: np.ndarray  # (K_id, V, 3) mm per unit coefficient
+    id_sigma: np.ndarray  # (K_id,) prior std of the identity coefficients
+    exp_basis: np.ndarray  # (K_exp, V, 3)
+    exp_sigma: np.ndarray  # (K_exp,)
+    exp_names: list[str]
+    lm_tri: np.ndarray  # (68, 3) vertex ids of the fixed landmarks (rows 0..16 unused: jaw is dynamic)
+    lm_bary: np.ndarray  # (68, 3)
+    jaw_chains: list[np.ndarray]  # 17 vertex-id arrays: candidates of jaw landmark j, inner (front) to outer
+    silhouette_vertices: np.ndarray  # (S,) vertex ids allowed as silhouette correspondences
+    artificial: np.ndarray  # (V,) bool: vertex on the artificial contour (neck cut, top of head, ...)
+    exp_lower: np.ndarray | None = None  # (K_exp,) bounds of the coefficients, or None
+    exp_upper: np.ndarray | None = None
+    version: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.mean = np.asarray(self.mean, dtype=np.float64)
+        self.triangles = np.asarray(self.triangles, dtype=np.int64)
+        self.id_basis = np.asarray(self.id_basis, dtype=np.float64)
+        self.exp_basis = np.asarray(self.exp_basis, dtype=np.float64)
+        self.id_sigma = np.asarray(self.id_sigma, dtype=np.float64)
+        self.exp_sigma = np.asarray(self.exp_sigma, dtype=np.float64)
+        V = len(self.mean)
+        if self.mean.shape != (V, 3) or self.triangles.ndim != 2 or self.triangles.shape[1] != 3:
+            raise ValueError("deformable model: mean must be (V, 3) and triangles (F, 3)")
+        for name in ("id_basis", "exp_basis"):
+            b = getattr(self, name)
+            if b.ndim != 3 or b.shape[1:] != (V, 3):
+                raise ValueError(f"deformable model: {name} has shape {b.shape}, expected (K, {V}, 3)")
+        if len(self.id_sigma) != len(self.id_basis) or len(self.exp_sigma) != len(self.exp_basis):
+            raise ValueError("deformable model: sigma lengths do not match the bases")
+        if self.triangles.min() < 0 or self.triangles.max() >= V:
+            raise ValueError("deformable model: triangle indices outside the vertex range")
+        self.artificial = np.asarray(self.artificial, dtype=bool)
+        self.lm_tri = np.asarray(self.lm_tri, dtype=np.int64)
+        self.lm_bary = np.asarray(self.lm_bary, dtype=np.float64)
+        self.jaw_chains = [np.asarray(c, dtype=np.int64) for c in self.jaw_chains]
+        self.silhouette_vertices = np.asarray(self.silhouette_vertices, dtype=np.int64)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.mean)
+
+    @property
+    def k_id(self) -> int:
+        return len(self.id_basis)
+
+    @property
+    def k_exp(self) -> int:
+        return len(self.exp_basis)
+
+    def neutral(self, a_id=None) -> np.ndarray:
+        """(V, 3) identity shape ``mean + id_basis . a_id``."""
+        if a_id is None:
+            return self.mean.copy()
+        return self.mean + np.tensordot(np.asarray(a_id, float), self.id_basis, axes=1)
+
+    def shape(self, a_id=None, a_exp=None, neutral=None) -> np.ndarray:
+        """(V, 3) shape for identity ``a_id`` (or a precomputed ``neutral``) and expression ``a_exp``."""
+        base = self.neutral(a_id) if neutral is None else neutral
+        if a_exp is None:
+            return base
+        return base + np.tensordot(np.asarray(a_exp, float), self.exp_basis, axes=1)
+
+    def clip_expression(self, a_exp: np.ndarray) -> np.ndarray:
+        a = np.asarray(a_exp, dtype=np.float64)
+        if self.exp_lower is not None:
+            a = np.maximum(a, self.exp_lower)
+        if self.exp_upper is not None:
+            a = np.minimum(a, self.exp_upper)
+        return a
+
+    def vertex_normals(self, V: np.ndarray) -> np.ndarray:
+        """(V, 3) unit area-weighted vertex normals of shape ``V``."""
+        tri = self.triangles
+        fn = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]])
+        n = np.zeros_like(V)
+        for k in range(3):
+            np.add.at(n, tri[:, k], fn)
+        return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
+
+    @classmethod
+    def from_head_model(cls, m) -> "DeformableModel":
+        """Adapt ``facecore.model.load()``'s object (attribute names of the head-model issue)."""
+        def get(*names, default=None):
+            for n in names:
+                if hasattr(m, n):
+                    return getattr(m, n)
+            return default
+
+        mean = np.asarray(get("mean"), float)
+        V = len(mean)
+        tri = np.asarray(get("triangles", "faces"))
+        id_basis = np.asarray(get("id_basis"), float)
+        exp_basis = np.asarray(get("exp_basis"), float)
+        id_sigma = np.asarray(get("id_sigma", default=np.ones(len(id_basis))), float)
+        exp_sigma = np.asarray(get("exp_sigma", default=np.ones(len(exp_basis))), float)
+        bounds = get("exp_bounds")
+        lower = upper = None
+        if bounds is not None:
+            bounds = np.asarray(bounds, float)
+            lower, upper = bounds[:, 0], bounds[:, 1]
+        lm = get("landmarks")
+        lm_tri, lm_bary, chains = _landmarks_of(lm, tri)
+        sil = get("silhouette_candidates")
+        sil = np.arange(V) if sil is None else np.asarray(sil)
+        if sil.dtype == bool:
+            sil = np.flatnonzero(sil)
+        art = get("artificial_contour")
+        art_mask = np.zeros(V, bool)
+        if art is not None:
+            art = np.asarray(art)
+            if art.dtype == bool:
+                art_mask = art.copy()
+            else:
+                art_mask[art.astype(np.int64)] = True
+        return cls(mean, tri, id_basis, id_sigma, exp_basis, exp_sigma, list(get("exp_names", default=[])),
+                   lm_tri, lm_bary, chains, sil, art_mask, lower, upper, str(get("version", default="")))
+
+
+def _landmarks_of(lm, triangles):
+    """(68,3) tri vertex ids, (68,3) bary, 17 jaw chains from the head model's landmark description."""
+    lm_tri = np.zeros((68, 3), np.int64)
+    lm_bary = np.zeros((68, 3))
+    lm_bary[:, 0] = 1.0
+    chains = [np.zeros(1, np.int64) for _ in range(17)]
+    if lm is None:
+        raise ValueError("head model has no landmark definition")
+    fixed_tri = getattr(lm, "fixed_tri", None) if not isinstance(lm, dict) else lm.get("fixed_tri")
+    fixed_bary = getattr(lm, "fixed_bary", None) if not isinstance(lm, dict) else lm.get("fixed_bary")
+    jaw = getattr(lm, "jaw_chains", None) if not isinstance(lm, dict) else lm.get("jaw_chains")
+    if fixed_tri is None or fixed_bary is None:
+        raise ValueError("head model landmarks lack fixed_tri/fixed_bary")
+    fixed_tri = np.asarray(fixed_tri)
+    fixed_bary = np.asarray(fixed_bary, float)
+    n = len(fixed_tri)
+    rows = np.arange(68 - n, 68)
+    # fixed_tri is either triangle indices (n,) or vertex triples (n, 3)
+    lm_tri[rows] = triangles[fixed_tri] if fixed_tri.ndim == 1 else fixed_tri
+    lm_bary[rows] = fixed_bary
+    if jaw is not None:
+        chains = [np.asarray(c, np.int64) for c in jaw]
+    return lm_tri, lm_bary, chains
+
+
+@dataclass
+class SurfacePoints:
+    """N points on the model surface: ``tri`` (N, 3) vertex ids and ``bary`` (N, 3) weights (rows sum to 1)."""
+
+    tri: np.ndarray
+    bary: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.tri)
+
+    def eval(self, V: np.ndarray) -> np.ndarray:
+        """(N, 3) positions on shape ``V`` (V, 3)."""
+        return np.einsum("nc,ncd->nd", self.bary, V[self.tri])
+
+    def basis(self, B: np.ndarray) -> np.ndarray:
+        """(N, K, 3) basis vectors at the points for a basis ``B`` (K, V, 3)."""
+        return np.einsum("nc,kncd->nkd", self.bary, B[:, self.tri])
+
+    def subset(self, idx) -> "SurfacePoints":
+        return SurfacePoints(self.tri[idx], self.bary[idx])
+
+    @staticmethod
+    def concat(parts) -> "SurfacePoints":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return SurfacePoints(np.zeros((0, 3), np.int64), np.zeros((0, 3)))
+        return SurfacePoints(np.concatenate([p.tri for p in parts]), np.concatenate([p.bary for p in parts]))
+
+    @staticmethod
+    def vertices(ids) -> "SurfacePoints":
+        ids = np.asarray(ids, dtype=np.int64)
+        tri = np.stack([ids, ids, ids], axis=1)
+        bary = np.zeros((len(ids), 3))
+        bary[:, 0] = 1.0
+        return SurfacePoints(tri, bary)

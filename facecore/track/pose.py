@@ -1,0 +1,320 @@
+"""Head pose: rotation conventions, PnP initialisation (POSIT) and robust Gauss-Newton/LM refinement.
+
+Frames (DEVELOPERS.md): ``X_cam = R @ X_head + T``; head frame MPEG-4 (+x = the face's own left, +y up,
++z forward out of the face), camera frame OpenCV (+x right, +y down, +z forward), millimetres.
+
+**Euler convention** (this module owns it; everybody else calls these functions):
+``R = R0 @ Rx(pitch) @ Ry(yaw) @ Rz(roll)`` with ``R0 = diag(1, -1, -1)`` (the frontal pose: head +y up maps to
+camera -y, head +z forward maps to camera -z, i.e. the face looks at the camera) and the usual right-handed
+elementary rotations. Angles are reported as ``[pitch, yaw, roll]`` in **degrees**; with the MPEG-4 signs:
+pitch > 0 = head down (about head +x), yaw > 0 = head turns to its own left (nose towards head +x, which for a
+face looking at the camera is the image's right), roll > 0 = towards its right (top of the head towards head -x,
+the image's left).
+Quaternions are ``[w, x, y, z]`` of the full rotation ``R`` (w >= 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .robust import DEFAULT_T, DEFAULT_UNIT_MM, normalised_sq, rho, unit_px
+
+R0 = np.diag([1.0, -1.0, -1.0])
+
+
+# --------------------------------------------------------------------------- elementary rotations
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------- conversions
+
+def euler_to_matrix(euler_deg) -> np.ndarray:
+    """``[pitch, yaw, roll]`` degrees -> 3x3 rotation ``R = R0 Rx(pitch) Ry(yaw) Rz(roll)`` (head -> camera)."""
+    p, y, r = np.radians(np.asarray(euler_deg, dtype=np.float64).reshape(3))
+    return R0 @ rot_x(p) @ rot_y(y) @ rot_z(r)
+
+
+def matrix_to_euler(R: np.ndarray) -> np.ndarray:
+    """3x3 rotation (head -> camera) -> ``[pitch, yaw, roll]`` degrees, yaw in [-90, 90].
+
+    At yaw = +-90 deg (gimbal lock) roll is set to 0 and the remaining angle goes to pitch.
+    """
+    M = R0.T @ np.asarray(R, dtype=np.float64)
+    sy = float(np.clip(M[0, 2], -1.0, 1.0))
+    yaw = np.arcsin(sy)
+    if abs(sy) < 1.0 - 1e-9:
+        pitch = np.arctan2(-M[1, 2], M[2, 2])
+        roll = np.arctan2(-M[0, 1], M[0, 0])
+    else:  # gimbal lock: Rx(p) Ry(+-90) Rz(r) depends on p +- r only
+        roll = 0.0
+        pitch = np.arctan2(M[2, 1], M[1, 1])
+    return np.degrees(np.array([pitch, yaw, roll]))
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """3x3 rotation -> unit quaternion ``[w, x, y, z]`` with w >= 0."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Quaternion ``[w, x, y, z]`` (any norm > 0) -> 3x3 rotation."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def euler_to_quat(euler_deg) -> np.ndarray:
+    return matrix_to_quat(euler_to_matrix(euler_deg))
+
+
+def quat_to_euler(q) -> np.ndarray:
+    return matrix_to_euler(quat_to_matrix(q))
+
+
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    """Axis-angle vector (radians) -> rotation matrix (exponential map)."""
+    w = np.asarray(w, dtype=np.float64)
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        K = skew(w)
+        return np.eye(3) + K
+    k = w / th
+    K = skew(k)
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Angle of ``Ra^T Rb`` in degrees (geodesic distance between two rotations)."""
+    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def orthonormalise(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation(s) to (..., 3, 3) matrices (SVD, det +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U = U.copy()
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+# --------------------------------------------------------------------------- POSIT
+
+def posit_batch(X: np.ndarray, xn: np.ndarray, iters: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """POSIT (DeMenthon & Davis) on a batch of point sets.
+
+    ``X`` (S, n, 3) head-frame mm, ``xn`` (S, n, 2) normalised image coordinates ((u - cx) / f, ...), n >= 4,
+    points not coplanar. Returns ``R`` (S, 3, 3), ``T`` (S, 3) mm and ``ok`` (S,) bool (finite, in front of the
+    camera). The first point of each set is the reference point.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    xn = np.asarray(xn, dtype=np.float64)
+    S, n = X.shape[:2]
+    A = X[:, 1:] - X[:, :1]  # (S, n-1, 3)
+    B = np.linalg.pinv(A)  # (S, 3, n-1)
+    x0 = xn[:, 0, 0][:, None]
+    y0 = xn[:, 0, 1][:, None]
+    eps = np.zeros((S, n - 1))
+    for _ in range(iters):
+        xp = xn[:, 1:, 0] * (1 + eps) - x0
+        yp = xn[:, 1:, 1] * (1 + eps) - y0
+        I = np.einsum("skn,sn->sk", B, xp)
+        J = np.einsum("skn,sn->sk", B, yp)
+        nI = np.linalg.norm(I, axis=1)
+        nJ = np.linalg.norm(J, axis=1)
+        s = np.sqrt(nI * nJ) + 1e-300
+        i = I / (nI[:, None] + 1e-300)
+        j = J / (nJ[:, None] + 1e-300)
+        k = np.cross(i, j)
+        k /= np.linalg.norm(k, axis=1)[:, None] + 1e-300
+        Z0 = 1.0 / s
+        eps = np.einsum("snk,sk->sn", A, k) / Z0[:, None]
+    Rm = np.stack([i, np.cross(k, i), k], axis=1)
+    Rm = orthonormalise(Rm)
+    T = Z0[:, None] * np.stack([xn[:, 0, 0], xn[:, 0, 1], np.ones(S)], axis=1) - np.einsum("sij,sj->si", Rm, X[:, 0])
+    ok = np.isfinite(Rm).all(axis=(1, 2)) & np.isfinite(T).all(axis=1) & (T[:, 2] > 0)
+    return Rm, T, ok
+
+
+# --------------------------------------------------------------------------- projection helpers
+
+def project(R, T, X, focal_px, cx, cy) -> np.ndarray:
+    Xc = np.asarray(X) @ np.asarray(R).T + T
+    z = np.where(Xc[:, 2] > 1e-6, Xc[:, 2], np.nan)
+    return np.stack([focal_px * Xc[:, 0] / z + cx, focal_px * Xc[:, 1] / z + cy], axis=1)
+
+
+def robust_cost(R, T, X, uv, camera, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, weights=None):
+    """Sum of rho(normalised squared residuals) and the per-point squared normalised residuals."""
+    pr = project(R, T, X, camera.focal_px, camera.cx, camera.cy)
+    r2 = normalised_sq(pr - uv, unit_px(camera.focal_px, T[2], unit_mm))
+    r2 = np.where(np.isfinite(r2), r2, np.inf)
+    rr = rho(r2, T_rho)
+    if weights is not None:
+        rr = rr * weights
+    return float(rr.sum()), r2
+
+
+def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM,
+                iters: int = 10, robust: bool = True, prior=None):
+    """Robust Levenberg-Marquardt refinement of ``(R, T)`` on 2D-3D correspondences.
+
+    Minimises ``sum_i w_i rho(||proj(R X_i + T) - uv_i||^2 / unit^2)``: each step is a damped Gauss-Newton step
+    on the current inliers (``r2 < T_rho``; all points when ``robust`` is False), accepted only if the robust cost
+    decreases. ``X`` (N, 3) head frame mm, ``uv`` (N, 2) pixels, ``weights`` (N,) or None.
+    ``prior``: optional ``(R_p, T_p, w_rot, w_trans)`` soft pull towards a predicted pose (rad^-2, mm^-2 in units
+    of squared normalised residual), used while tracking to keep under-determined frames stable.
+    Returns ``(R, T, inlier_mask, r2)``.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)
+    R = np.array(R, dtype=np.float64)
+    T = np.array(T, dtype=np.float64)
+    N = len(X)
+    w = np.ones(N) if weights is None else np.asarray(weights, dtype=np.float64)
+    f, cx, cy = camera.focal_px, camera.cx, camera.cy
+    lam = 1e-3
+
+    def cost_of(R, T):
+        pr = project(R, T, X, f, cx, cy)
+        u = unit_px(f, T[2], unit_mm)
+        r2 = normalised_sq(pr - uv, u)
+        r2 = np.where(np.isfinite(r2), r2, 1e12)
+        c = float((w * (rho(r2, T_rho) if robust else r2)).sum())
+        if prior is not None:
+            Rp, Tp, wr, wt = prior
+            c += wr * np.radians(rotation_angle_deg(Rp, R)) ** 2 + wt * float(np.sum((T - Tp) ** 2))
+        return c, r2
+
+    cost, r2 = cost_of(R, T)
+    for _ in range(iters):
+        inl = (r2 < T_rho) if robust else np.ones(N, bool)
+        if inl.sum() < 3:
+            break
+        Xi = X[inl]
+        Xr = Xi @ R.T
+        Xc = Xr + T
+        z = Xc[:, 2]
+        if np.any(z <= 1e-6):
+            break
+        u = unit_px(f, T[2], unit_mm)
+        e = np.stack([f * Xc[:, 0] / z + cx, f * Xc[:, 1] / z + cy], axis=1) - uv[inl]
+        e = (e / u).reshape(-1)
+        # d proj / d Xc
+        P = np.zeros((len(Xi), 2, 3))
+        P[:, 0, 0] = f / z
+        P[:, 0, 2] = -f * Xc[:, 0] / z ** 2
+        P[:, 1, 1] = f / z
+        P[:, 1, 2] = -f * Xc[:, 1] / z ** 2
+        # d Xc / d omega = -[Xr]_x ; d Xc / d T = I
+        Sx = np.zeros((len(Xi), 3, 6))
+        Sx[:, 0, 1], Sx[:, 0, 2] = Xr[:, 2], -Xr[:, 1]
+        Sx[:, 1, 0], Sx[:, 1, 2] = -Xr[:, 2], Xr[:, 0]
+        Sx[:, 2, 0], Sx[:, 2, 1] = Xr[:, 1], -Xr[:, 0]
+        Sx[:, :, 3:] = np.eye(3)
+        J = np.einsum("nij,njk->nik", P, Sx).reshape(-1, 6) / u
+        wi = np.repeat(w[inl], 2)
+        H = J.T @ (J * wi[:, None])
+        g = J.T @ (wi * e)
+        if prior is not None:
+            Rp, Tp, wr, wt = prior
+            # rotation error vector of R relative to Rp (small-angle), translation error
+            dR = R @ Rp.T
+            rv = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+            H[:3, :3] += wr * np.eye(3)
+            H[3:, 3:] += wt * np.eye(3)
+            g[:3] += wr * rv
+            g[3:] += wt * (T - Tp)
+        improved = False
+        for _try in range(6):
+            A = H + lam * np.diag(np.diag(H) + 1e-9)
+            try:
+                d = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            Rn = rodrigues(d[:3]) @ R
+            Tn = T + d[3:]
+            cn, r2n = cost_of(Rn, Tn)
+            if cn < cost:
+                R, T, r2 = Rn, Tn, r2n
+                converged = cost - cn < 1e-7 * max(cost, 1e-12)
+                cost = cn
+                lam = max(lam / 10, 1e-7)
+                improved = True
+                break
+            lam *= 10
+        if not improved or converged:
+            break
+    inl = (r2 < T_rho) if robust else np.ones(N, bool)
+    return R, T, inl, r2
+
+
+def solve_pnp(X, uv, camera, *, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, robust: bool = True,
+              iters: int = 20):
+    """Pose from >= 4 non-coplanar 2D-3D correspondences without a prior: POSIT, then LM refinement.
+
+    A second start from a frontal pose at the POSIT depth guards against POSIT's mirror ambiguity; the result with
+    the lower robust cost wins. Returns ``(R, T, inlier_mask, r2)``.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)
+    if len(X) < 4:
+        raise ValueError(f"solve_pnp needs at least 4 correspondences, got {len(X)}")
+    xn = camera.normalised(uv)
+    Rs, Ts, ok = posit_batch(X[None], xn[None], iters=30)
+    starts = []
+    if ok[0]:
+        starts.append((Rs[0], Ts[0]))
+    # frontal start: depth from the spread of the points
+    spread3 = np.sqrt(((X - X.mean(0)) ** 2)[:, :2].sum(1).mean())
+    spread2 = np.sqrt(((uv - uv.mean(0)) ** 2).sum(1).mean())
+    z = camera.focal_px * spread3 / max(spread2, 1e-6)
+    c = xn.mean(0)
+    Tf = np.array([c[0] * z, c[1] * z, z]) - R0 @ X.mean(0)
+    starts.append((R0.copy(), Tf))
+    best = None
+    for Rst, Tst in starts:
+        # a non-robust pass first pulls a poor start into the basin, then the robust one
+        R1, T1, _, _ = refine_pose(Rst, Tst, X, uv, camera, robust=False, iters=iters, unit_mm=unit_mm)
+        res = refine_pose(R1, T1, X, uv, camera, robust=robust, T_rho=T_rho, unit_mm=unit_mm, iters=iters)
+        c, _ = robust_cost(res[0], res[1], X, uv, camera, T_rho, unit_mm)
+        if res[1][2] > 0 and (best is None or c < best[0]):
+            best = (c, res)
+    return best[1]
