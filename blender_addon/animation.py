@@ -58,16 +58,23 @@ class ApplyReport:
     no_data: list = field(default_factory=list)  # mapped keys whose channel has no value in any frame
     n_fcurves: int = 0
 
-    def warnings(self) -> list[str]:
+    def warnings(self, limit: int = 12) -> list[str]:
+        """Human-readable warnings; lists longer than ``limit`` are shortened (the JSON has them all)."""
+
+        def names(items):
+            items = list(items)
+            more = len(items) - limit
+            return ", ".join(items[:limit]) + (f", ... ({more} more)" if more > 0 else "")
+
         out = []
         if self.missing_keys:
-            out.append(f"avatar lacks {len(self.missing_keys)} mapped shape key(s): " + ", ".join(self.missing_keys))
+            out.append(f"avatar lacks {len(self.missing_keys)} mapped shape key(s): " + names(self.missing_keys))
         if self.missing_bones:
-            out.append("avatar lacks bone(s): " + ", ".join(self.missing_bones))
+            out.append("avatar lacks bone(s): " + names(self.missing_bones))
         if self.head.startswith("missing"):
             out.append(f"head rotation not applied ({self.head})")
         if self.missing_sources:
-            out.append(f"clip lacks {len(self.missing_sources)} source(s): " + ", ".join(self.missing_sources))
+            out.append(f"clip lacks {len(self.missing_sources)} source(s): " + names(self.missing_sources))
         if self.no_meshes:
             out.append("no target mesh with shape keys")
         return out

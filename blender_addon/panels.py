@@ -48,8 +48,14 @@ def draw_settings(layout, context):
     col.prop(st, "scene_start")
 
     col = layout.column(align=True)
+    if st.track_running:
+        col.prop(st, "track_progress", text="Tracking", slider=True)
+        col.operator("facecore.track_cancel", icon="CANCEL")
+    else:
+        col.operator("facecore.track", icon="TRACKING")
     col.operator("facecore.apply", icon="ACTION")
     col.operator("facecore.create_demo_avatar", icon="USER")
+    col.prop(st, "show_landmarks")
     if st.status:
         layout.label(text=st.status)
 

@@ -1,0 +1,73 @@
+"""The Apply operator's work: read ``scene.facecore`` settings, load the cached track / clip, evaluate
+the mapping and write a new Action (``pipeline.apply_input``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+
+from facecore.retarget import inputs
+from facecore.retarget import mapping as M
+
+from . import pipeline, trackjob
+
+
+def video_path(st) -> str:
+    """The video of the settings: the Movie Clip's file, else the video path ('' if none)."""
+    if st.clip is not None and st.clip.filepath:
+        return bpy.path.abspath(st.clip.filepath)
+    return bpy.path.abspath(st.video_path) if st.video_path else ""
+
+
+def input_path(st) -> str:
+    """The track/clip Apply uses: ``track_path`` if set, else the cached track of the video."""
+    if st.track_path:
+        return bpy.path.abspath(st.track_path)
+    v = video_path(st)
+    if v and Path(v).is_file():
+        cached = trackjob.cache_path(v, bpy.data.filepath)
+        if cached.is_file():
+            return str(cached)
+        raise ValueError(f"{v}: not tracked yet (run Track first)")
+    raise ValueError("no input: pick a video and run Track, or set a track/.fap file")
+
+
+def options(st) -> M.Options:
+    return M.Options(gain=st.gain, smoothing=st.smoothing,
+                     neutral=(st.neutral_start, st.neutral_end) if st.use_neutral else None,
+                     frame_range=(st.frame_start, st.frame_end) if st.use_frame_range else None)
+
+
+def mapping_spec(st) -> str:
+    if st.mapping == "json":
+        if not st.mapping_path:
+            raise ValueError("custom mapping selected but no JSON file given")
+        return bpy.path.abspath(st.mapping_path)
+    return st.mapping
+
+
+def apply_from_settings(context, st):
+    """Apply with the panel's settings. Returns the ``ApplyReport``; raises ValueError with a message."""
+    path = input_path(st)
+    info = inputs.load(path)
+    meshes = []
+    if st.mesh is not None:
+        meshes.append(st.mesh)
+    if st.use_selected_meshes:
+        meshes += [o for o in context.selected_objects if o.type == "MESH" and o not in meshes]
+    meshes = [m for m in meshes if m.data.shape_keys is not None]
+    spec = mapping_spec(st)
+    probe = pipeline._mapping(spec, None) if spec == "fap" else None
+    ranges = pipeline.ranges_for(meshes or None)
+    m = M.resolve(spec, ranges) if probe is None or ranges is not None else probe
+    if spec == "fap" and ranges is None:
+        raise ValueError("the 'fap' mapping needs FAP ranges: use the demo avatar or install the FDT tables")
+    head_mode = st.head_target
+    targets = pipeline.find_targets(m, head_mode=head_mode, bone=st.bone or None, armature=st.armature,
+                                    meshes=meshes or None, head_object=st.head_object)
+    report, _ev = pipeline.apply_input(info, m, targets, options=options(st), ranges=ranges,
+                                       scene_start=st.scene_start)
+    st.status = report.summary()[len("facecore: "):]
+    report.notes = info.notes + targets.notes
+    return report

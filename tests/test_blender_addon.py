@@ -1,0 +1,201 @@
+"""The add-on inside headless Blender: registration, the panel drawn with a stub layout, the
+operators on the demo avatar, the background Track job (with a stand-in tracker command) and the
+landmark preview's coordinate mapping."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+
+class StubLayout:
+    """Records what a panel draws (``prop``, ``operator``, ``label``, ...); nested layouts share the log."""
+
+    def __init__(self, log=None):
+        self.log = [] if log is None else log
+
+    def _child(self, *a, **k):
+        return StubLayout(self.log)
+
+    column = row = box = split = _child
+
+    def prop(self, data, prop, **kw):
+        assert prop in data.bl_rna.properties, prop  # a typo in the panel would fail here
+        self.log.append(("prop", prop))
+
+    def prop_search(self, data, prop, search_data, search_prop, **kw):
+        self.log.append(("prop_search", prop))
+
+    def operator(self, idname, **kw):
+        self.log.append(("operator", idname))
+
+    def label(self, text="", **kw):
+        self.log.append(("label", text))
+
+    def separator(self, **kw):
+        pass
+
+
+@pytest.fixture
+def addon(bpy_clean):
+    import facecore_blender
+
+    facecore_blender.register()
+    yield bpy_clean
+    facecore_blender.unregister()
+
+
+def _draw(bpy, panel_cls):
+    class Fake:
+        layout = StubLayout()
+
+    panel_cls.draw(Fake, bpy.context)
+    return Fake.layout.log
+
+
+def test_operators_registered_and_panels_draw(addon):
+    bpy = addon
+    from facecore_blender import panels
+
+    for op in ("apply", "track", "track_cancel", "create_demo_avatar"):
+        assert hasattr(bpy.ops.facecore, op)
+    for cls in (panels.FACECORE_PT_view3d, panels.FACECORE_PT_clip):
+        log = _draw(bpy, cls)
+        props = {p for k, p in log if k in ("prop", "prop_search")}
+        assert {"clip", "video_path", "armature", "bone", "mesh", "mapping", "smoothing", "gain",
+                "use_neutral", "use_frame_range"} <= props
+        ops = [p for k, p in log if k == "operator"]
+        assert ops == ["facecore.track", "facecore.apply", "facecore.create_demo_avatar"]
+    st = bpy.context.scene.facecore
+    st.mapping, st.use_neutral, st.use_frame_range, st.track_running = "json", True, True, True
+    log = _draw(bpy, panels.FACECORE_PT_view3d)
+    props = [p for k, p in log if k == "prop"]
+    assert {"mapping_path", "neutral_start", "neutral_end", "frame_start", "frame_end", "track_progress"} <= set(props)
+    assert ("operator", "facecore.track_cancel") in log
+
+
+def _synthetic_track(path, n=30):
+    from facecore.retarget import rotation as rot
+    from facecore.track.trackfile import Track
+
+    eul = np.column_stack([np.linspace(-10, 10, n), np.linspace(20, -20, n), np.zeros(n)])
+    q = rot.matrix_to_quat(rot.R0_FRONTAL @ rot.euler_to_head_rotation(*np.radians(eul).T))
+    lm = np.tile(np.column_stack([np.linspace(100, 220, 68), np.linspace(80, 200, 68)]), (n, 1, 1))
+    Track(video="v.mp4", fps=25.0, width=320, height=240, focal_px=400.0, frame=np.arange(n),
+          time=np.arange(n) / 25, status=np.zeros(n, np.int8), confidence=np.ones(n, np.float32), quaternion=q,
+          rotation_deg=eul, translation=np.tile([0, 0, 500.0], (n, 1)),
+          expression=np.column_stack([np.linspace(0, 1, n)]).astype(np.float32), identity=np.zeros(1, np.float32),
+          landmarks=lm.astype(np.float32), expression_names=["jawOpen"]).save(path)
+    return path
+
+
+def test_demo_avatar_and_apply_operators(addon, tmp_path):
+    bpy = addon
+    assert bpy.ops.facecore.create_demo_avatar() == {"FINISHED"}
+    st = bpy.context.scene.facecore
+    assert st.armature is not None and st.mesh is not None and st.bone == "head"
+    keys = st.mesh.data.shape_keys.key_blocks
+    assert "jawOpen" in keys and len(keys) > 20
+    st.track_path = str(_synthetic_track(tmp_path / "t.npz"))
+    st.mapping = "arkit"
+    st.gain = 0.5
+    assert bpy.ops.facecore.apply() == {"FINISHED"}
+    rig_action = st.armature.animation_data.action
+    assert rig_action is not None and rig_action.name.startswith("facecore_")
+    bpy.context.scene.frame_set(30)
+    assert keys["jawOpen"].value == pytest.approx(0.5, abs=1e-5)  # weight 1.0 x gain 0.5
+    # a second apply keeps the first action
+    assert bpy.ops.facecore.apply() == {"FINISHED"}
+    assert st.armature.animation_data.action != rig_action and rig_action.use_fake_user
+    # a bad input is reported, not raised
+    st.track_path = str(tmp_path / "missing.npz")
+    with pytest.raises(RuntimeError, match="missing.npz: no such file"):  # bpy.ops raises on an ERROR report
+        bpy.ops.facecore.apply()
+
+
+FAKE_TRACKER = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from test_blender_addon import _synthetic_track
+    video, out = sys.argv[1], sys.argv[2]
+    for i in range(1, 6):
+        print(f"tracking {{i}}/5", flush=True)
+        time.sleep({delay})
+    _synthetic_track(out)
+""")
+
+
+def _fake_command(tmp_path, delay):
+    script = tmp_path / f"fake_tracker_{delay}.py"
+    script.write_text(FAKE_TRACKER.format(tests=str(__import__("pathlib").Path(__file__).parent), delay=delay))
+    return lambda video, out: [sys.executable, str(script), str(video), str(out)]
+
+
+def _video(tmp_path):
+    from facecore import video
+
+    path = tmp_path / "clip.mp4"
+    with video.writer(path, fps=25, size=(64, 48)) as w:
+        for i in range(10):
+            w.write(np.full((48, 64, 3), 10 * i, np.uint8))
+    return path
+
+
+def test_track_operator_background_job_and_cache(addon, tmp_path, monkeypatch):
+    bpy = addon
+    from facecore_blender import trackjob
+
+    calls = []
+    fake = _fake_command(tmp_path, 0.01)
+    monkeypatch.setattr(trackjob, "track_command", lambda v, o: calls.append(v) or fake(v, o))
+    st = bpy.context.scene.facecore
+    st.video_path = str(_video(tmp_path))
+    assert bpy.ops.facecore.track() == {"FINISHED"}
+    assert st.track_path.endswith(".track.npz") and not st.track_running and st.track_progress == 1.0
+    assert len(calls) == 1
+    assert bpy.ops.facecore.track() == {"FINISHED"} and len(calls) == 1  # cached: not re-tracked
+    assert bpy.ops.facecore.track(force=True) == {"FINISHED"} and len(calls) == 2
+    st.video_path = str(tmp_path / "nope.mp4")
+    with pytest.raises(RuntimeError, match="nope.mp4"):
+        bpy.ops.facecore.track()
+
+
+def test_track_job_progress_and_cancel(tmp_path):
+    from facecore_blender import trackjob
+
+    video = _video(tmp_path)
+    out = tmp_path / "a.track.npz"
+    job = trackjob.TrackJob(video, out, command=_fake_command(tmp_path, 0.3))
+    seen = set()
+    while job.poll() == "running" and job.progress < 0.4:
+        seen.add(round(job.progress, 1))
+        __import__("time").sleep(0.05)
+    assert 0 < job.progress < 1  # parsed from "i/5" lines while running
+    job.cancel()
+    assert job.poll() == "cancelled" and not out.exists() and not job.tmp.exists()
+    ok = trackjob.TrackJob(video, out, command=_fake_command(tmp_path, 0.0))
+    assert ok.wait(timeout=60) == "done" and out.is_file()
+    bad = trackjob.TrackJob(video, tmp_path / "b.track.npz",
+                            command=lambda v, o: [sys.executable, "-c", "import sys; sys.exit('no face found')"])
+    assert bad.wait(timeout=60) == "failed" and "no face found" in bad.error and str(video) in bad.error
+
+
+def test_cache_path_next_to_blend(tmp_path):
+    from facecore_blender import trackjob
+
+    video = _video(tmp_path)
+    p = trackjob.cache_path(video, str(tmp_path / "shot.blend"))
+    assert p.parent == tmp_path / "shot_facecore" and p.name.startswith("clip-")
+
+
+def test_preview_landmark_mapping(tmp_path):
+    from facecore_blender import preview
+
+    path = _synthetic_track(tmp_path / "t.npz")
+    lm = preview.landmarks_at(str(path), 3)
+    assert lm.shape == (68, 2) and preview.landmarks_at(str(path), 999) is None
+    v = preview.to_view(np.array([[0.0, 0.0], [319.0, 239.0]]), 240)
+    np.testing.assert_allclose(v, [[0.5, 239.5], [319.5, 0.5]])  # top-left pixel centre -> top of the view
