@@ -41,24 +41,27 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def matrix_to_quat(m) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 4) ``[w, x, y, z]`` with w >= 0 (Shepperd's method)."""
+    """(..., 3, 3) rotation matrices -> (..., 4) ``[w, x, y, z]`` with w >= 0 (Shepperd's method,
+    vectorised: each matrix uses the numerically largest of the four candidate pivots)."""
     m = np.asarray(m, dtype=np.float64)
-    flat = m.reshape(-1, 3, 3)
-    out = np.empty((len(flat), 4))
-    for i, r in enumerate(flat):
-        tr = r[0, 0] + r[1, 1] + r[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
-        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-            out[i] = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
-        elif r[1, 1] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-            out[i] = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
-        else:
-            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-            out[i] = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
+    r = m.reshape(-1, 3, 3)
+    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    # 4*w^2, 4*x^2, 4*y^2, 4*z^2
+    piv = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
+    k = np.argmax(piv, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(piv[np.arange(len(r)), k], 1e-300))
+    out = np.empty((len(r), 4))
+    d21, d02, d10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    s01, s02, s12 = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    cand = [
+        np.stack([0.25 * s, d21 / s, d02 / s, d10 / s], axis=1),
+        np.stack([d21 / s, 0.25 * s, s01 / s, s02 / s], axis=1),
+        np.stack([d02 / s, s01 / s, 0.25 * s, s12 / s], axis=1),
+        np.stack([d10 / s, s02 / s, s12 / s, 0.25 * s], axis=1),
+    ]
+    for j in range(4):
+        sel = k == j
+        out[sel] = cand[j][sel]
     out[out[:, 0] < 0] *= -1
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     return out.reshape(m.shape[:-2] + (4,))
@@ -125,13 +128,13 @@ def head_to_blender(h) -> np.ndarray:
 def make_continuous(q) -> np.ndarray:
     """Flip signs of (F, 4) quaternions so consecutive finite rows have a non-negative dot product
     (``q`` and ``-q`` are the same rotation; F-curves interpolate components, so sign jumps would
-    swing the head through a full turn between two keys)."""
+    swing the head through a full turn between two keys). NaN rows are skipped and stay NaN."""
     q = np.array(q, dtype=np.float64)
-    prev = None
-    for i in range(len(q)):
-        if not np.isfinite(q[i]).all():
-            continue
-        if prev is not None and np.dot(q[i], prev) < 0:
-            q[i] *= -1
-        prev = q[i]
+    ok = np.flatnonzero(np.isfinite(q).all(axis=1))
+    if len(ok) < 2:
+        return q
+    v = q[ok]
+    dots = np.sum(v[1:] * v[:-1], axis=1)
+    flips = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    q[ok] = v * flips[:, None]
     return q

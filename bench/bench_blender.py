@@ -1,0 +1,111 @@
+"""Blender write speed: a retargeted clip written into a new slotted Action (headless bpy 5.0).
+
+Figures:
+
+* ``apply_evaluation`` writing 10,000 frames x 70 channels (66 shape keys + the head bone's 4 quaternion
+  components), i.e. 700,000 keys, through ``keyframe_points.add`` + ``foreach_set`` (target < 1 s);
+  includes the bone-local quaternion conversion and the F-curve ``update()`` (sort + handles).
+* peer: Blender's ``keyframe_insert`` per frame and channel on the same rig, measured on 300 frames x 70
+  channels and reported per 10,000 frames assuming *linear* scaling (a lower bound: it is superlinear).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+
+import numpy as np
+
+N_FRAMES = 10_000
+N_KEYS = 66
+
+
+def _scene(bpy):
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    me = bpy.data.meshes.new("bench")
+    me.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [], [(0, 1, 2)])
+    ob = bpy.data.objects.new("bench", me)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.shape_key_add(name="Basis")
+    names = [f"k{i:02d}" for i in range(N_KEYS)]
+    for n in names:
+        ob.shape_key_add(name=n)
+    arm = bpy.data.armatures.new("rig")
+    rig = bpy.data.objects.new("rig", arm)
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    eb = arm.edit_bones.new("head")
+    eb.head, eb.tail = (0, 0, 1.5), (0, 0, 1.7)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return ob, rig, names
+
+
+def _evaluation(names, n):
+    from facecore.retarget.mapping import Evaluation, HeadSpec
+    from facecore.retarget import rotation as rot
+
+    rng = np.random.default_rng(0)
+    t = np.arange(n)
+    chans = {f"key:{k}": 0.5 + 0.5 * np.sin(t / (10 + i)) for i, k in enumerate(names)}
+    eul = np.radians(np.column_stack([10 * np.sin(t / 50), 20 * np.sin(t / 70), 5 * rng.standard_normal(n)]))
+    head = rot.make_continuous(rot.matrix_to_quat(rot.euler_to_head_rotation(*eul.T)))
+    return Evaluation(frames=t, fps=25.0, channels=chans, head=head, head_spec=HeadSpec("bone", "head"))
+
+
+def run(ctx):
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="facecore-bench-blender-"))
+    import bpy
+
+    from facecore_blender import animation
+
+    ob, rig, names = _scene(bpy)
+    ev = _evaluation(names, N_FRAMES)
+
+    def write():
+        rep = animation.apply_evaluation(ev, meshes=[ob], armature=rig)
+        assert rep.n_fcurves == N_KEYS + 4
+        return rep
+
+    def reset():
+        for idb in (ob.data.shape_keys, rig):
+            idb.animation_data_clear()
+        for a in list(bpy.data.actions):
+            bpy.data.actions.remove(a)
+
+    times = []
+    for _ in range(2 if ctx.quick else 5):
+        reset()
+        t0 = time.perf_counter()
+        write()
+        times.append(time.perf_counter() - t0)
+    reset()
+    # check one value really landed
+    rep = write()
+    bpy.context.scene.frame_set(1234)
+    got = ob.data.shape_keys.key_blocks["k03"].value
+    want = ev.channels["key:k03"][1233]
+    ctx.log(f"wrote {rep.n_fcurves} F-curves x {N_FRAMES} frames; k03 at frame 1234: {got:.5f} (want {want:.5f})")
+    assert abs(got - want) < 1e-5
+
+    # peer: keyframe_insert per frame and channel
+    reset()
+    n_peer = 100 if ctx.quick else 300
+    key = ob.data.shape_keys
+    pb = rig.pose.bones["head"]
+    pb.rotation_mode = "QUATERNION"
+    t0 = time.perf_counter()
+    for f in range(n_peer):
+        for i, k in enumerate(names):
+            kb = key.key_blocks[k]
+            kb.value = float(ev.channels[f"key:{k}"][f])
+            kb.keyframe_insert("value", frame=f + 1)
+        pb.rotation_quaternion = tuple(ev.head[f])
+        pb.keyframe_insert("rotation_quaternion", frame=f + 1)
+    peer = (time.perf_counter() - t0) * N_FRAMES / n_peer
+    value = float(np.median(times))
+    return [{"figure": f"write Action {N_FRAMES} frames x {N_KEYS + 4} channels (bulk foreach_set)",
+             "value": value, "unit": "s", "peer": "keyframe_insert (linear extrapolation of "
+                                                   f"{n_peer} frames)", "peer_value": peer,
+             "note": f"target < 1 s; median of {len(times)}; {N_KEYS} shape keys + head quaternion"}]
