@@ -16,8 +16,6 @@ import numpy as np
 
 from facecore.fap import table
 
-FAPU0 = {"IRISD0": 11.0, "ES0": 64.0, "ENS0": 40.0, "MNS0": 18.0, "MW0": 50.0}
-
 # Approximate feature-point positions (mm, head frame) of an average adult face.
 FP_POS = {
     "2.1": (0, -75, 5), "2.2": (0, -42, 12), "2.3": (0, -44, 12), "2.4": (22, -43, 5), "2.5": (-22, -43, 5),
@@ -30,6 +28,7 @@ FP_POS = {
     "8.1": (0, -37, 15), "8.2": (0, -50, 14), "8.3": (26, -43, 4), "8.4": (-26, -43, 4),
     "8.5": (13, -37, 13), "8.6": (-13, -37, 13), "8.7": (13, -49, 12), "8.8": (-13, -49, 12),
     "9.1": (15, -22, 5), "9.2": (-15, -22, 5), "9.3": (0, -18, 25),
+    "3.5": (32, -2, 0), "3.6": (-32, -2, 0), "9.15": (0, -28, 12),
 }
 # Observable FAPs of the synthetic table: everything that displaces a surface FP listed above.
 _UPPER = {"2.2", "2.6", "2.7", "8.1", "8.5", "8.6", "3.1", "3.2"}
@@ -64,8 +63,23 @@ class SyntheticFDT:
     mean: np.ndarray
     fapu0: dict
 
+    fp_index: dict = None  # FP name -> vertex index on the grid
+
     def fapu(self, shape=None) -> dict:
-        return dict(self.fapu0)
+        """FAPU0 distances (mm) measured on ``shape`` (V, 3) with the standard feature points."""
+        return measure_fapu0(self.mean if shape is None else shape, self.fp_index)
+
+
+def measure_fapu0(shape: np.ndarray, fp_index: dict) -> dict:
+    """The five FAPU0 distances (mm) on ``shape`` from FP vertices (mpeg4_facts §1.2)."""
+    p = {k: np.asarray(shape)[i] for k, i in fp_index.items()}
+    return {
+        "IRISD0": float(0.5 * ((p["3.1"][1] - p["3.3"][1]) + (p["3.2"][1] - p["3.4"][1]))),
+        "ES0": float(p["3.5"][0] - p["3.6"][0]),
+        "ENS0": float(0.5 * (p["3.5"][1] + p["3.6"][1]) - p["9.15"][1]),
+        "MNS0": float(p["9.15"][1] - p["2.2"][1]),
+        "MW0": float(p["8.3"][0] - p["8.4"][0]),
+    }
 
 
 def make_fdt(spacing_mm: float = 3.0, fap_ids=FAP_IDS) -> SyntheticFDT:
@@ -74,6 +88,9 @@ def make_fdt(spacing_mm: float = 3.0, fap_ids=FAP_IDS) -> SyntheticFDT:
     ys = np.arange(-90.0, 40.0 + 1e-9, spacing_mm)
     gx, gy = np.meshgrid(xs, ys)
     mean = np.column_stack([gx.ravel(), gy.ravel(), 10.0 - 0.004 * gx.ravel() ** 2])
+    fp_index = {k: int(np.argmin(((mean[:, :2] - np.asarray(v[:2], float)) ** 2).sum(axis=1)))
+                for k, v in FP_POS.items()}
+    fapu0 = measure_fapu0(mean, fp_index)
     basis = np.zeros((len(fap_ids), len(mean), 3))
     names, units, dirs, ranges = [], [], [], []
     for i, num in enumerate(fap_ids):
@@ -94,11 +111,61 @@ def make_fdt(spacing_mm: float = 3.0, fap_ids=FAP_IDS) -> SyntheticFDT:
         vec = table.direction_vector(num)
         if vec is None:
             vec = (0.0, 1.0, 0.0)
-        mm_per_unit = FAPU0[f.fapu0] / 1024.0
+        mm_per_unit = fapu0[f.fapu0] / 1024.0
         basis[i] = fall[:, None] * np.asarray(vec)[None, :] * mm_per_unit
         names.append(f.name)
         units.append(f.unit)
         dirs.append(f.direction)
         ranges.append(_range(num))
     return SyntheticFDT(fap_ids=np.asarray(fap_ids), names=names, units=units, directions=dirs,
-                        ranges=np.asarray(ranges, dtype=float), basis=basis, mean=mean, fapu0=dict(FAPU0))
+                        ranges=np.asarray(ranges, dtype=float), basis=basis, mean=mean, fapu0=fapu0,
+                        fp_index=fp_index)
+
+
+@dataclass
+class SyntheticModel:
+    """A head-model-shaped object on the synthetic grid with known FAP content per expression unit.
+
+    ``exp_basis[j] = sum_k exp_faps[j, k] * fdt.basis[k]`` (+ ``leak`` mm of out-of-span noise), so an
+    expression vector ``e`` has ground-truth FAPs ``e @ exp_faps`` (in the mean head's FAP units).
+    ``id_basis``: 0 = widen the face (x scaled by 1 % per unit), 1 = lengthen it (y, 1 % per unit).
+    """
+
+    mean: np.ndarray
+    id_basis: np.ndarray
+    exp_basis: np.ndarray
+    exp_names: tuple
+    exp_faps: np.ndarray
+    fp_index: dict
+
+    def shape(self, a_id=None, a_exp=None) -> np.ndarray:
+        s = self.mean.copy()
+        if a_id is not None:
+            s += np.tensordot(np.asarray(a_id, float), self.id_basis[: len(a_id)], axes=1)
+        if a_exp is not None:
+            s += np.tensordot(np.asarray(a_exp, float), self.exp_basis[: len(a_exp)], axes=1)
+        return s
+
+    def fp_positions(self, shape=None, names=None):
+        s = self.mean if shape is None else shape
+        return np.asarray([s[self.fp_index[n]] for n in names])
+
+
+def make_model(fdt: SyntheticFDT, n_exp: int = 12, leak: float = 0.0, seed: int = 0) -> SyntheticModel:
+    """Expression units with sparse known FAP content (within half the FAP ranges)."""
+    rng = np.random.default_rng(seed)
+    n = len(fdt.fap_ids)
+    span = fdt.ranges[:, 1] - fdt.ranges[:, 0]
+    faps = np.zeros((n_exp, n))
+    for j in range(n_exp):
+        ks = rng.choice(n, size=4, replace=False)
+        lo, hi = fdt.ranges[ks, 0], fdt.ranges[ks, 1]
+        faps[j, ks] = rng.uniform(np.maximum(lo, -0.5 * span[ks]) * 0.5, 0.5 * hi)
+    exp_basis = np.tensordot(faps, fdt.basis, axes=1) + rng.normal(0, leak, (n_exp,) + fdt.mean.shape)
+    m = fdt.mean
+    id_basis = np.zeros((2,) + m.shape)
+    id_basis[0, :, 0] = 0.01 * m[:, 0]
+    id_basis[1, :, 1] = 0.01 * m[:, 1]
+    return SyntheticModel(mean=m.copy(), id_basis=id_basis, exp_basis=exp_basis,
+                          exp_names=tuple(f"unit{j}" for j in range(n_exp)), exp_faps=faps,
+                          fp_index=dict(fdt.fp_index))

@@ -1,0 +1,174 @@
+"""Neutral calibration: which frames show the performer's neutral face, the identity shape S_id, the
+neutral head pose and the FAPUs measured on S_id.
+
+MPEG-4 measures every displacement FAP relative to the *neutral face* (mpeg4_facts §1.1) and in units
+of that face's own proportions (FAPUs, §1.2). The tracker reports per frame the identity coefficients
+(held for the clip) and expression coefficients of the head model; its zero expression is the
+*model's* neutral, which rarely matches a real performer's relaxed face exactly. So the neutral is
+taken from the video:
+
+* ``"first"`` (default, the thesis protocol: the performer starts neutral): the first
+  :data:`N_NEUTRAL` usable frames whose confidence is at least :data:`WELL_TRACKED` (falling back to
+  the first usable frames if fewer reach it).
+* ``(start, end)``: a frame range the user names (input frame numbers, end exclusive); its usable
+  frames are averaged.
+* ``"auto"``: the most neutral stretch found automatically: among all windows of
+  ``max(5, round(0.5 s * fps))`` consecutive usable frames, the one minimising
+  ``mean_t ||E e_t||^2 + mean_t ||E (e_t - mean e)||^2`` (mm^2), i.e. the least expression
+  displacement from the model's neutral plus the least motion within the window. Both terms are
+  computed in the 3-D displacement space of the expression basis ``E`` through its K x K Gram matrix.
+
+The neutral expression ``e_n`` is the mean of the chosen frames' expression coefficients, so
+``S_id = mean + id_basis . identity + exp_basis . e_n`` (mm, head frame) and every frame's
+displacement is ``dS = S - S_id = exp_basis . (e - e_n)``. The neutral head rotation ``R_n`` is the
+normalised mean of the chosen frames' quaternions (sign-aligned).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+N_NEUTRAL = 10  # frames averaged for the default neutral
+WELL_TRACKED = 0.6  # confidence a "well-tracked" frame needs for the default neutral
+AUTO_WINDOW_S = 0.5
+
+
+class CalibrationError(ValueError):
+    """No usable neutral frames (message names the track and the frames)."""
+
+
+@dataclass
+class Neutral:
+    """The neutral calibration of one clip."""
+
+    frames: np.ndarray  # (n,) row indices into the track's arrays
+    method: str  # "first", "range", "auto"
+    expression: np.ndarray  # (K,) neutral expression coefficients e_n
+    quaternion: np.ndarray  # (4,) [w, x, y, z] neutral head rotation (head -> camera)
+    shape: np.ndarray | None = None  # (V, 3) S_id in mm, head frame (filled by calibrate())
+    fapu0: dict | None = None  # {"IRISD0": mm, ...} measured on S_id
+
+    def describe(self, track_frames: np.ndarray | None = None) -> str:
+        f = self.frames if track_frames is None else np.asarray(track_frames)[self.frames]
+        return f"{self.method}: {len(f)} frames {int(f.min())}..{int(f.max())}"
+
+
+def parse_range(spec: str) -> tuple[int, int]:
+    """``"START:END"`` (input frame numbers, END exclusive) -> (start, end)."""
+    try:
+        a, b = spec.split(":")
+        start, end = int(a), int(b)
+    except ValueError:
+        raise ValueError(f"neutral range must be START:END (frame numbers), got {spec!r}") from None
+    if start < 0 or end <= start:
+        raise ValueError(f"neutral range {spec!r} is empty or negative")
+    return start, end
+
+
+def mean_quaternion(q: np.ndarray) -> np.ndarray:
+    """Normalised mean of unit quaternions (n, 4) after aligning their signs with the first."""
+    q = np.asarray(q, dtype=np.float64)
+    s = np.where((q @ q[0]) < 0, -1.0, 1.0)
+    m = (q * s[:, None]).mean(axis=0)
+    return m / np.linalg.norm(m)
+
+
+def expression_gram(exp_basis: np.ndarray, k: int) -> np.ndarray:
+    """K x K Gram matrix of the first ``k`` expression units (mm^2 per unit weight^2)."""
+    E = np.asarray(exp_basis[:k], dtype=np.float64).reshape(k, -1)
+    return E @ E.T
+
+
+def choose_neutral_frames(track, method="first", gram: np.ndarray | None = None,
+                          min_confidence: float = 0.35, name: str = "<track>") -> tuple[np.ndarray, str]:
+    """Row indices of the neutral frames and the method's name. ``method``: "first", "auto" or a
+    ``(start, end)`` frame range. ``gram`` (K, K) is needed for "auto"."""
+    usable = track.usable(min_confidence) & np.isfinite(track.expression).all(axis=1)
+    if not usable.any():
+        raise CalibrationError(f"{name}: no usable frame (all lost or below confidence {min_confidence})")
+    if isinstance(method, (tuple, list)):
+        start, end = int(method[0]), int(method[1])
+        rows = np.flatnonzero(usable & (track.frame >= start) & (track.frame < end))
+        if not len(rows):
+            raise CalibrationError(f"{name}: no usable frame in the neutral range {start}:{end} "
+                                   f"(the track has frames {int(track.frame.min())}..{int(track.frame.max())})")
+        return rows, "range"
+    if method == "first":
+        good = np.flatnonzero(usable & (track.confidence >= WELL_TRACKED))
+        if len(good) < N_NEUTRAL:
+            good = np.flatnonzero(usable)
+        return good[:N_NEUTRAL], "first"
+    if method == "auto":
+        if gram is None:
+            raise ValueError("auto neutral selection needs the expression Gram matrix")
+        return _auto_window(track, usable, gram), "auto"
+    raise ValueError(f"unknown neutral method {method!r} (first, auto or a (start, end) range)")
+
+
+def _auto_window(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
+    e = np.nan_to_num(np.asarray(track.expression, dtype=np.float64))
+    K = gram.shape[0]
+    e = e[:, :K]
+    energy = np.einsum("fi,ij,fj->f", e, gram, e)  # ||E e_t||^2 per frame, mm^2
+    W = max(5, int(round(AUTO_WINDOW_S * float(track.fps))))
+    F = len(e)
+    if F < W or not any(usable[i:i + W].all() for i in range(F - W + 1)):
+        W = max(1, min(W, int(usable.sum())))
+    best, best_score = None, np.inf
+    # sliding sums for the mean and the within-window spread: spread = mean ||E(e_t - ebar)||^2
+    #   = mean ||E e_t||^2 - ||E ebar||^2
+    csum_e = np.vstack([np.zeros(K), np.cumsum(e, axis=0)])
+    csum_en = np.concatenate([[0.0], np.cumsum(energy)])
+    csum_ok = np.concatenate([[0], np.cumsum(usable.astype(int))])
+    for i in range(F - W + 1):
+        if csum_ok[i + W] - csum_ok[i] != W:
+            continue
+        mean_en = (csum_en[i + W] - csum_en[i]) / W
+        ebar = (csum_e[i + W] - csum_e[i]) / W
+        spread = mean_en - float(ebar @ gram @ ebar)
+        score = mean_en + spread
+        if score < best_score:
+            best, best_score = i, score
+    if best is None:  # no window of consecutive usable frames: fall back to the least-expressed frames
+        rows = np.flatnonzero(usable)
+        return rows[np.argsort(energy[rows])[:W]]
+    return np.arange(best, best + W)
+
+
+def calibrate(track, model, fdt=None, method="first", min_confidence: float = 0.35,
+              name: str = "<track>") -> Neutral:
+    """Choose the neutral frames of ``track`` and compute S_id (mm, head frame) and the FAPUs on it.
+
+    FAPUs come from ``fdt.fapu(S_id)`` when ``fdt`` provides it (the table the FDT basis was scaled
+    with), else from the model's feature points (:func:`measure_fapu0`).
+    """
+    K = min(track.expression.shape[1], len(model.exp_basis))
+    gram = expression_gram(model.exp_basis, K) if method == "auto" else None
+    rows, how = choose_neutral_frames(track, method, gram, min_confidence, name)
+    e_n = np.nanmean(np.asarray(track.expression[rows], dtype=np.float64), axis=0)
+    q_n = mean_quaternion(track.quaternion[rows])
+    ident = np.asarray(track.identity, dtype=np.float64)
+    S_id = model.shape(ident[: len(model.id_basis)], e_n[:K])
+    fapu0 = fdt.fapu(S_id) if fdt is not None and hasattr(fdt, "fapu") else measure_fapu0(model, S_id)
+    bad = [k for k, v in fapu0.items() if not (np.isfinite(v) and v > 0)]
+    if bad:
+        raise CalibrationError(f"{name}: FAPU {bad} not positive on the neutral shape ({fapu0})")
+    return Neutral(frames=rows, method=how, expression=e_n, quaternion=q_n, shape=S_id,
+                   fapu0={k: float(v) for k, v in fapu0.items()})
+
+
+def measure_fapu0(model, shape: np.ndarray) -> dict:
+    """FAPU0 distances (mm) on ``shape`` from the model's MPEG-4 feature points (mpeg4_facts §1.2):
+    IRISD0 = mean lid gap 3.1-3.3 / 3.2-3.4, ES0 = 3.5.x - 3.6.x, ENS0 = pupil line - 9.15,
+    MNS0 = 9.15 - 2.2 (vertical), MW0 = 8.3.x - 8.4.x."""
+    names = ["3.1", "3.2", "3.3", "3.4", "3.5", "3.6", "9.15", "2.2", "8.3", "8.4"]
+    p = dict(zip(names, model.fp_positions(shape, names)))
+    return {
+        "IRISD0": float(0.5 * ((p["3.1"][1] - p["3.3"][1]) + (p["3.2"][1] - p["3.4"][1]))),
+        "ES0": float(p["3.5"][0] - p["3.6"][0]),
+        "ENS0": float(0.5 * (p["3.5"][1] + p["3.6"][1]) - p["9.15"][1]),
+        "MNS0": float(p["9.15"][1] - p["2.2"][1]),
+        "MW0": float(p["8.3"][0] - p["8.4"][0]),
+    }

@@ -1,0 +1,146 @@
+"""Track -> FAPs on a synthetic model/FDT with known FAP content: neutral calibration, FAPU scaling,
+head-rotation FAPs relative to the neutral pose, untrusted frames."""
+
+import numpy as np
+import pytest
+
+from facecore.fap import calibrate as cal
+from facecore.fap import estimate as est
+from facecore.fap import synthetic, table
+from facecore.fap.filter import SmoothSettings
+from facecore.track import pose
+from facecore.track.trackfile import STATUS_CODES, Track
+
+
+@pytest.fixture(scope="module")
+def tables():
+    fdt = synthetic.make_fdt()
+    return fdt, synthetic.make_model(fdt, n_exp=12, seed=3)
+
+
+def make_track(model, expression, euler_deg, identity=(0.0, 0.0), fps=30.0, confidence=None, status=None):
+    F = len(expression)
+    q = np.array([pose.euler_to_quat(e) for e in euler_deg])
+    return Track(video="synthetic.mp4", fps=fps, width=640, height=480, focal_px=800.0,
+                 frame=np.arange(F), time=np.arange(F) / fps,
+                 status=np.zeros(F, np.int8) if status is None else status,
+                 confidence=np.ones(F, np.float32) if confidence is None else confidence,
+                 quaternion=q, rotation_deg=np.asarray(euler_deg, float), translation=np.zeros((F, 3)),
+                 expression=np.asarray(expression, np.float32), identity=np.asarray(identity, np.float32),
+                 landmarks=np.zeros((F, 68, 2), np.float32), expression_names=list(model.exp_names))
+
+
+def _scenario(model, F=90, seed=0):
+    rng = np.random.default_rng(seed)
+    K = len(model.exp_names)
+    e_n = np.full(K, 0.05)  # the performer's neutral is not the model's
+    t = np.arange(F) / 30.0
+    e = e_n + np.clip(0.35 * np.sin(2 * np.pi * rng.uniform(0.2, 0.8, K) * t[:, None] + rng.uniform(0, 6, K)), 0, None)
+    e[:12] = e_n
+    euler = np.column_stack([4 + 10 * np.sin(t), -8 + 20 * np.sin(0.7 * t), 2 + 5 * np.sin(1.3 * t)])
+    euler[:12] = euler[0]
+    return e, e_n, euler
+
+
+def test_faps_recover_known_content_and_rotation(tables):
+    fdt, model = tables
+    e, e_n, euler = _scenario(model)
+    track = make_track(model, e, euler)
+    clip, rep = est.estimate(track, model, fdt, est.EstimateOptions(smooth=None))
+    assert rep.neutral.method == "first" and list(rep.neutral.frames) == list(range(10))
+    np.testing.assert_allclose(rep.neutral.expression, e_n, atol=1e-6)
+    # the neutral (e_n != 0) moves the FPs, so the performer's FAPUs differ from the mean head's
+    fapu_perf = fdt.fapu(model.shape(None, e_n))
+    assert clip.fapu0 == pytest.approx(fapu_perf)
+    unit_scale = np.array([fdt.fapu0[table.info(n).fapu0] / fapu_perf[table.info(n).fapu0] for n in fdt.fap_ids])
+    assert np.abs(unit_scale - 1).max() > 0.01
+    truth = ((e - e_n) @ model.exp_faps) * unit_scale  # (F, n) in the performer's FAP units
+    cols = [n - 1 for n in fdt.fap_ids]
+    lo, hi = fdt.ranges[:, 0], fdt.ranges[:, 1]
+    inside = np.all((truth >= lo) & (truth <= hi), axis=1)
+    assert inside.sum() > 40
+    err = (clip.values[inside][:, cols] - truth[inside]) / (hi - lo)
+    assert np.abs(err).max() < 1e-3
+    assert np.all(clip.values[:, cols] >= lo - 1e-9) and np.all(clip.values[:, cols] <= hi + 1e-9)
+    # head rotation relative to the neutral pose (the neutral itself is not frontal)
+    rel_true = np.array([pose.matrix_to_euler(pose.R0 @ pose.euler_to_matrix(euler[0]).T @ pose.euler_to_matrix(x))
+                         for x in euler])
+    np.testing.assert_allclose(clip.values[:, 47:50], np.radians(rel_true) / table.AU_RAD, atol=1e-3)
+    assert np.abs(clip.values[:10, 47:50]).max() < 1e-3
+    assert clip.mask[:, 47:50].all() and clip.mask[:, cols].all() and not clip.mask[:, 0:2].any()
+
+
+def test_small_rotations_have_mpeg4_signs():
+    q_n = pose.euler_to_quat([0, 0, 0])
+    q = np.array([pose.euler_to_quat([3, 0, 0]), pose.euler_to_quat([0, 3, 0]), pose.euler_to_quat([0, 0, -3])])
+    au = est.relative_rotation_au(q, q_n)
+    np.testing.assert_allclose(np.diag(au), np.radians([3, 3, -3]) / 1e-5, rtol=1e-9)
+    # head pitched down by 3 deg: the nose tip (head +z) moves down in the head's own neutral frame
+    R = pose.R0.T @ pose.euler_to_matrix([3, 0, 0])
+    assert (R @ [0, 0, 1])[1] < 0
+
+
+def test_fapus_measured_on_the_performer_scale_the_faps(tables):
+    fdt, model = tables
+    e, e_n, euler = _scenario(model)
+    e = e - e_n  # neutral = the model's zero expression, so S_id is exactly the widened mean
+    wide = make_track(model, e, euler, identity=(10.0, 0.0))  # the face is 10 % wider
+    clip, rep = est.estimate(wide, model, fdt, est.EstimateOptions(smooth=None))
+    base, _ = est.estimate(make_track(model, e, euler), model, fdt, est.EstimateOptions(smooth=None))
+    assert clip.fapu0["MW0"] == pytest.approx(1.1 * base.fapu0["MW0"], rel=1e-6)
+    assert clip.fapu0["ES0"] == pytest.approx(1.1 * base.fapu0["ES0"], rel=1e-6)
+    assert clip.fapu0["MNS0"] == pytest.approx(base.fapu0["MNS0"], rel=1e-6)
+    k = 6 - 1  # stretch_l_cornerlip, in MW: the same mm motion is 1/1.1 as many units of a wider mouth
+    j = 3 - 1  # open_jaw, in MNS: unchanged
+    sel = np.abs(base.values[:, k]) > 20
+    assert sel.sum() > 10
+    np.testing.assert_allclose(clip.values[sel, k], base.values[sel, k] / 1.1, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(clip.values[:, j], base.values[:, j], rtol=1e-6, atol=1e-6)
+
+
+def test_user_range_and_auto_neutral(tables):
+    fdt, model = tables
+    rng = np.random.default_rng(1)
+    K = len(model.exp_names)
+    F = 120
+    e = rng.uniform(0.2, 0.6, (F, K))
+    e[70:90] = 0.02 + rng.normal(0, 0.002, (20, K))  # the only calm, neutral stretch
+    track = make_track(model, e, np.zeros((F, 3)))
+    rows, how = cal.choose_neutral_frames(track, "auto", cal.expression_gram(model.exp_basis, K))
+    assert how == "auto" and rows.min() >= 70 and rows.max() < 90 and len(rows) == 15
+    n = cal.calibrate(track, model, fdt, (75, 80))
+    assert n.method == "range" and list(n.frames) == [75, 76, 77, 78, 79]
+    with pytest.raises(cal.CalibrationError, match="no usable frame in the neutral range 500:510"):
+        cal.calibrate(track, model, fdt, (500, 510))
+    assert cal.parse_range("3:9") == (3, 9)
+    with pytest.raises(ValueError):
+        cal.parse_range("9:3")
+
+
+def test_lost_frames_are_interpolated_not_solved(tables):
+    fdt, model = tables
+    e, e_n, euler = _scenario(model)
+    status = np.zeros(len(e), np.int8)
+    status[40:46] = STATUS_CODES["lost"]
+    conf = np.ones(len(e), np.float32)
+    conf[40:46] = 0.0
+    e_bad = e.copy()
+    e_bad[40:46] = np.nan
+    q_euler = euler.copy()
+    track = make_track(model, e_bad, q_euler, confidence=conf, status=status)
+    track.quaternion[40:46] = np.nan
+    clip, rep = est.estimate(track, model, fdt, est.EstimateOptions(smooth=SmoothSettings(enabled=False)))
+    assert rep.untrusted_frames == 6 and np.all(clip.confidence[40:46] == 0)
+    assert np.isfinite(clip.values).all()
+    for c in (2, 47, 48):
+        a, b = clip.values[39, c], clip.values[46, c]
+        np.testing.assert_allclose(clip.values[40:46, c], a + (b - a) * np.arange(1, 7) / 7, atol=1e-6)
+
+
+def test_mismatched_track_and_model_are_rejected(tables):
+    fdt, model = tables
+    e, e_n, euler = _scenario(model)
+    track = make_track(model, e, euler)
+    track.expression_names = [f"other{j}" for j in range(len(e[0]))]
+    with pytest.raises(est.EstimateError, match="not the model's"):
+        est.estimate(track, model, fdt)
