@@ -1,0 +1,71 @@
+"""``facecore batch``: three good clips (two .fap, one TRACK.npz) and one corrupt file, two jobs.
+The three finish, the corrupt one is reported with its error, and a second run skips the finished
+ones. (Video inputs go through the same retarget path once ``facecore track`` exists.)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from facecore.fap import fapfile
+from facecore.fap.clip import FapClip
+
+pytestmark = pytest.mark.slow
+
+
+def _fap(path, n, seed):
+    rng = np.random.default_rng(seed)
+    v = np.zeros((n, 68))
+    m = np.zeros((n, 68), bool)
+    v[:, 2] = np.round(rng.uniform(0, 1000, n))
+    v[:, 47:50] = np.round(rng.uniform(-20000, 20000, (n, 3)))
+    m[:, [2, 47, 48, 49]] = True
+    fapfile.write_fap(FapClip(path.stem, 25.0, np.arange(n), v, m), path)
+    return path
+
+
+def _facecore(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "facecore", *args], capture_output=True, text=True, **kw)
+
+
+def test_batch_three_good_one_corrupt_then_resume(tmp_path):
+    from test_blender_addon import _synthetic_track
+
+    av = tmp_path / "avatar.blend"
+    r = _facecore("avatar", "--out", str(av), "--synthetic")
+    assert r.returncode == 0, r.stderr
+    clips = [_fap(tmp_path / "a.fap", 30, 1), _fap(tmp_path / "b.fap", 45, 2),
+             _synthetic_track(tmp_path / "c.npz", n=20)]
+    bad = tmp_path / "broken.npz"
+    bad.write_bytes(b"PK\x03\x04 this is not a zip")
+    out = tmp_path / "out"
+    r = _facecore("batch", *map(str, clips + [bad]), "--avatar", str(av), "--out", str(out), "--jobs", "2",
+                  "--mapping", "fap")
+    assert r.returncode == 1, r.stdout + r.stderr  # one failure -> exit 1
+    assert "4/4" in r.stderr  # progress bar reached the end
+    s = json.loads((out / "summary.json").read_text())
+    by = {c["name"]: c for c in s["clips"]}
+    assert s["counts"] == {"done": 3, "skipped": 0, "failed": 1}
+    assert by["broken"]["status"] == "failed" and "broken.npz" in by["broken"]["error"]
+    assert [by[n]["frames"] for n in "abc"] == [30, 45, 20]
+    for n in "abc":
+        assert by[n]["error"] is None and by[n]["seconds"] > 0
+        assert 0 <= by[n]["tracked_fraction"] <= 1 and by[n]["mean_confidence"] is not None
+        assert (out / f"{n}.blend").is_file() and by[n]["outputs"]["blend"] == str((out / f"{n}.blend").resolve())
+    mtime = (out / "a.blend").stat().st_mtime_ns
+
+    r = _facecore("batch", *map(str, clips + [bad]), "--avatar", str(av), "--out", str(out), "--jobs", "2")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["counts"] == {"done": 0, "skipped": 3, "failed": 1}, r.stderr
+    assert (out / "a.blend").stat().st_mtime_ns == mtime  # not rewritten
+    assert {c["name"]: c["frames"] for c in s["clips"] if c["status"] == "skipped"} == {"a": 30, "b": 45, "c": 20}
+
+    # a changed input is redone
+    _fap(tmp_path / "a.fap", 31, 5)
+    _facecore("batch", str(clips[0]), "--avatar", str(av), "--out", str(out))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["clips"][0]["status"] == "done" and s["clips"][0]["frames"] == 31
