@@ -11,9 +11,13 @@ PY=${FACECORE_PYTHON:-}
 # System libraries that bpy's __init__.so links against (Debian names).
 need_libs=(libx11-6 libxrender1 libxfixes3 libxi6 libxkbcommon0 libxext6 libsm6 libgl1)
 missing=()
-for p in "${need_libs[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
+if command -v dpkg-query >/dev/null 2>&1; then
+  for p in "${need_libs[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+else
+  echo "setup: not a Debian system; make sure bpy's libraries are installed: ${need_libs[*]}" >&2
+fi
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing system libraries for bpy: ${missing[*]}"
   if [ "$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi
@@ -38,7 +42,9 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 # pip prints one warning per package for local index folders this machine may lack; hide those.
 pip() { "$VENV/bin/python" -m pip "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
-pip install -q 'pip>=23' 'setuptools>=77' wheel
+# setuptools>=77 for the SPDX licence string; <82 keeps pkg_resources, which
+# face_recognition_models (reference model files for tests/benchmarks) imports.
+pip install -q 'pip>=23' 'setuptools>=77,<82' wheel
 echo "setup: installing facecore and the pinned test/Blender environment into $VENV (first run: a few minutes)"
 pip install -q -r scripts/requirements-dev.txt
 pip install -q --no-deps --no-build-isolation -e .
