@@ -122,8 +122,12 @@ class DeformableModel:
         if bounds is not None:
             bounds = np.asarray(bounds, float)
             lower, upper = bounds[:, 0], bounds[:, 1]
-        lm = get("landmarks")
-        lm_tri, lm_bary, chains = _landmarks_of(lm, tri)
+        if hasattr(m, "lm_vertices"):  # facecore.model.HeadModel
+            lm_tri = np.asarray(m.lm_vertices, np.int64)
+            lm_bary = np.asarray(m.lm_bary, float)
+            chains = [np.asarray(c, np.int64) for c in m.jaw_chains]
+        else:
+            lm_tri, lm_bary, chains = _landmarks_of(get("landmarks"), tri)
         sil = get("silhouette_candidates")
         sil = np.arange(V) if sil is None else np.asarray(sil)
         if sil.dtype == bool:
@@ -136,8 +140,27 @@ class DeformableModel:
                 art_mask = art.copy()
             else:
                 art_mask[art.astype(np.int64)] = True
-        return cls(mean, tri, id_basis, id_sigma, exp_basis, exp_sigma, list(get("exp_names", default=[])),
-                   lm_tri, lm_bary, chains, sil, art_mask, lower, upper, str(get("version", default="")))
+        out = cls(mean, tri, id_basis, id_sigma, exp_basis, exp_sigma, list(get("exp_names", default=[])),
+                  lm_tri, lm_bary, chains, sil, art_mask, lower, upper, str(get("version", default="")))
+        out.extra["head_model"] = m
+        return out
+
+    def jaw_vertices(self, V: np.ndarray, R: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """(17,) pose-dependent jaw landmark vertices: per chain the vertex whose normal is most perpendicular
+        to its viewing ray (closest to the occluding contour). ``X_cam = R X + T``."""
+        n = self.vertex_normals(V) if self._normals_cache is None else self._normals_cache
+        out = np.empty(17, np.int64)
+        for j, chain in enumerate(self.jaw_chains):
+            if len(chain) == 1:
+                out[j] = chain[0]
+                continue
+            nc = n[chain] @ R.T
+            pc = V[chain] @ R.T + T
+            d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
+            out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
+        return out
+
+    _normals_cache = None
 
 
 def _landmarks_of(lm, triangles):

@@ -1,0 +1,81 @@
+"""Mesh map: per-pixel index of the nearest visible model triangle (z-buffer by painter's order).
+
+The model at pose ``X_cam = R X + T`` (head frame mm -> OpenCV camera mm) is projected with the pinhole camera;
+its front-facing triangles are filled far-to-near with ``cv2.fillConvexPoly`` into an int32 image whose value is
+the triangle index + 1 (0 = background), so every pixel ends up with the nearest triangle covering it. For
+speed the map may be rendered at a ``scale`` < 1 of the image (pixel (x, y) of the image maps to
+``(x * scale, y * scale)`` of the map).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+_SHIFT = 4  # fixed-point sub-pixel bits for cv2 drawing
+
+
+@dataclass
+class MeshMap:
+    ids: np.ndarray  # (h, w) int32: triangle index + 1, 0 = background
+    scale: float  # map pixels per image pixel
+    uv: np.ndarray  # (V, 2) projected vertices, image pixels
+    depth: np.ndarray  # (V,) camera z, mm
+    front: np.ndarray  # (F,) bool front-facing triangles
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.ids > 0
+
+    def triangle_at(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) triangle index under image points (N, 2) px, -1 where background / outside."""
+        p = np.rint(np.asarray(pts, float) * self.scale).astype(np.int64)
+        h, w = self.ids.shape
+        ok = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
+        out = np.full(len(p), -1, np.int64)
+        out[ok] = self.ids[p[ok, 1], p[ok, 0]] - 1
+        return out
+
+
+def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.0,
+           allowed: np.ndarray | None = None) -> MeshMap:
+    """Render the mesh map of shape ``V`` (V, 3) mm at pose (R, T); ``allowed`` (F,) bool limits the triangles."""
+    Xc = np.asarray(V, float) @ np.asarray(R, float).T + T
+    z = Xc[:, 2]
+    zs = np.maximum(z, 1e-6)
+    uv = np.stack([camera.focal_px * Xc[:, 0] / zs + camera.cx, camera.focal_px * Xc[:, 1] / zs + camera.cy], 1)
+    tri = np.asarray(triangles)
+    a, b, c = uv[tri[:, 0]], uv[tri[:, 1]], uv[tri[:, 2]]
+    # image y points down: a triangle counter-clockwise seen from outside has negative signed area in pixels
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    front = (area < 0) & (z[tri] > 1.0).all(axis=1)
+    if allowed is not None:
+        front &= allowed
+    h = max(1, int(round(camera.height * scale)))
+    w = max(1, int(round(camera.width * scale)))
+    ids = np.zeros((h, w), np.int32)
+    idx = np.flatnonzero(front)
+    if len(idx):
+        order = idx[np.argsort(-z[tri[idx]].mean(axis=1))]  # far to near
+        pts = np.rint(uv[tri[order]] * scale * (1 << _SHIFT)).astype(np.int32)
+        lim = (1 << 30)
+        pts = np.clip(pts, -lim, lim)
+        for k, t in enumerate(order):
+            cv2.fillConvexPoly(ids, pts[k], int(t) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return MeshMap(ids, scale, uv, z, front)
+
+
+def barycentric_in(uv_tri: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (N, 3) of points ``p`` (N, 2) in 2D triangles ``uv_tri`` (N, 3, 2), clamped to the
+    triangle (points slightly outside because of map quantisation are moved onto it)."""
+    a, b, c = uv_tri[:, 0], uv_tri[:, 1], uv_tri[:, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = np.where(np.abs(den) < 1e-12, 1e-12, den)
+    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    bary = np.stack([1 - l1 - l2, l1, l2], axis=1)
+    bary = np.clip(bary, 0.0, 1.0)
+    return bary / np.maximum(bary.sum(axis=1, keepdims=True), 1e-12)

@@ -1,0 +1,98 @@
+"""Silhouette features: outer contour of the rendered model matched to image edges by a 1-D normal search.
+
+Steps (thesis): render the mesh map of the model at the current pose (``facecore.track.meshmap``), binarise
+it, extract the outer contour, sample it with a fixed step (``step_px`` image pixels), map every sample back to
+the nearest vertex of the triangle under it, drop samples whose vertex is on the artificial contour (neck cut,
+scalp, ears) or is not a silhouette candidate, and search the image along the contour normal (+-``search_px``)
+for the strongest intensity edge. Each match is a 2D-3D correspondence vertex <-> image point.
+Units: image pixels; vertices of the tracker's model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .deformable import DeformableModel, SurfacePoints
+from .meshmap import MeshMap
+
+
+@dataclass
+class SilhouetteMatches:
+    points: SurfacePoints  # vertices on the contour
+    uv: np.ndarray  # (N, 2) matched image edge positions, px
+    model_uv: np.ndarray  # (N, 2) contour sample positions of the model, px
+    normal: np.ndarray  # (N, 2) outward unit normals
+    strength: np.ndarray  # (N,) edge strength (grey levels / px)
+
+
+def contour_samples(mm: MeshMap, step_px: float = 6.0):
+    """Outer contour samples of the mesh map: positions (N, 2) image px, outward normals (N, 2), triangle ids."""
+    mask = (mm.ids > 0).astype(np.uint8)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
+    c = max(contours, key=len)[:, 0, :].astype(np.float64)  # map px
+    n = len(c)
+    if n < 12:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
+    step = max(1, int(round(step_px * mm.scale)))
+    idx = np.arange(0, n, step)
+    k = max(2, step)
+    tang = c[(idx + k) % n] - c[(idx - k) % n]
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True) + 1e-12
+    nrm = np.stack([tang[:, 1], -tang[:, 0]], axis=1)
+    p = c[idx]
+    # orient outwards: the point a little along the normal should be background
+    h, w = mask.shape
+    probe = np.rint(p + 2.5 * nrm).astype(np.int64)
+    probe[:, 0] = np.clip(probe[:, 0], 0, w - 1)
+    probe[:, 1] = np.clip(probe[:, 1], 0, h - 1)
+    inside = mask[probe[:, 1], probe[:, 0]] > 0
+    nrm[inside] *= -1
+    tri = mm.ids[p[:, 1].astype(np.int64), p[:, 0].astype(np.int64)].astype(np.int64) - 1
+    return p / mm.scale, nrm, tri
+
+
+def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, step_px: float = 6.0,
+                     search_px: float = 8.0, min_strength: float = 6.0) -> SilhouetteMatches:
+    """Silhouette correspondences in the grey image ``gray`` (H, W) uint8 for the mesh map ``mm``."""
+    p, nrm, tri = contour_samples(mm, step_px)
+    empty = SilhouetteMatches(SurfacePoints.vertices([]), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
+                              np.zeros(0))
+    ok = tri >= 0
+    if not ok.any():
+        return empty
+    p, nrm, tri = p[ok], nrm[ok], tri[ok]
+    tv = model.triangles[tri]  # (N, 3)
+    d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
+    vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
+    allowed = np.zeros(model.n_vertices, bool)
+    allowed[model.silhouette_vertices] = True
+    allowed &= ~model.artificial
+    keep = allowed[vert]
+    # the image border is not an edge of the face
+    H, W = gray.shape[:2]
+    margin = search_px + 2
+    keep &= (p[:, 0] > margin) & (p[:, 0] < W - 1 - margin) & (p[:, 1] > margin) & (p[:, 1] < H - 1 - margin)
+    if not keep.any():
+        return empty
+    p, nrm, vert = p[keep], nrm[keep], vert[keep]
+    L = max(2, int(np.ceil(search_px)))
+    t = np.arange(-L, L + 1, dtype=np.float32)
+    xs = (p[:, 0:1] + nrm[:, 0:1] * t).astype(np.float32)
+    ys = (p[:, 1:2] + nrm[:, 1:2] * t).astype(np.float32)
+    prof = cv2.remap(gray, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    prof = cv2.GaussianBlur(prof, (3, 1), 0)
+    grad = np.abs(prof[:, 2:] - prof[:, :-2]) * 0.5  # at t[1:-1]
+    # prefer edges near the predicted contour (a mild distance penalty)
+    tt = t[1:-1]
+    score = grad * (1.0 - 0.3 * (np.abs(tt) / L))[None, :]
+    j = np.argmax(score, axis=1)
+    strength = grad[np.arange(len(j)), j]
+    good = strength >= min_strength
+    off = tt[j]
+    uv = p + nrm * off[:, None]
+    return SilhouetteMatches(SurfacePoints.vertices(vert[good]), uv[good], p[good], nrm[good], strength[good])

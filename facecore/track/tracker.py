@@ -1,0 +1,453 @@
+"""The streaming face tracker: frames in, one ``FrameResult`` per frame out.
+
+Per tracked frame (thesis method):
+
+1. **Interest points** of the previous frame (corners on the face with surface points from back-projection onto
+   the previous fitted mesh) and of up to two key-frames are matched into the frame with pyramidal LK.
+2. **Robust initial pose** from them: random 4-point POSIT hypotheses + the previous pose + a constant-velocity
+   prediction, scored with the truncated rho, refined on the inliers (``facecore.track.ransac``).
+3. **Semantic features**: the model's 68 landmarks projected at that pose (jaw landmarks on pose-dependent
+   contour vertices) seed the ERT cascade (``ShapePredictor.predict_from_shape``): no detector box.
+4. **Silhouette features**: contour of the mesh map at that pose matched to image edges along its normals.
+5. **Hierarchical fit** of pose and expression on all correspondences (``facecore.track.fit``); identity is
+   fitted at initialisation and refined over the next good frames, then held.
+6. **Confidence** ``w = exp(-mean rho)``; new corners are detected on the face for the next frame.
+
+Initialisation (and re-initialisation after a loss) detects the face, locates the landmarks from the box,
+solves PnP on the fixed inner landmarks and fits the shape. The first initialisation waits for a near-frontal,
+near-neutral frame (at most ``init_patience`` frames, then it takes the best it gets).
+
+Memory is constant in clip length: the previous grey frame, its interest points and a bounded key-frame pool.
+Units: pixels, millimetres, camera frame OpenCV, head frame MPEG-4, ``X_cam = R X_head + T`` (DEVELOPERS.md).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .confidence import LOW_CONFIDENCE
+from .deformable import DeformableModel, SurfacePoints
+from .fit import KIND_INTEREST, KIND_SEMANTIC, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame
+from .identity import IdentityAccumulator
+from .interest import backproject, detect_corners, track
+from .keyframes import Keyframe, KeyframeStore
+from .meshmap import render
+from .pose import matrix_to_euler, matrix_to_quat, rotation_angle_deg, solve_pnp
+from .ransac import ransac_pose
+from .robust import unit_px
+from .silhouette import match_silhouette
+
+
+class TrackerError(RuntimeError):
+    """Bad input to the tracker (wrong image size or type); the message names the frame."""
+
+
+@dataclass
+class TrackerConfig:
+    fov_deg: float | None = None  # horizontal FOV for the default focal length (camera.DEFAULT_FOV_DEG)
+    focal_px: float | None = None  # overrides fov_deg
+    principal_point: tuple[float, float] | None = None
+    fit: FitConfig = field(default_factory=lambda: FitConfig(beta_exp=4.0, beta_id=4.0, max_iters=6,
+                                                                pose_iters=4, exp_temporal=2.0))
+    use_silhouette: bool = True
+    use_interest: bool = True
+    use_keyframes: bool = True
+    max_corners: int = 100
+    n_hypotheses: int = 48
+    meshmap_scale: float = 0.5
+    silhouette_step_px: float = 5.0
+    weight_semantic: float = 1.0
+    weight_silhouette: float = 0.5
+    weight_interest: float = 1.0
+    init_max_yaw_deg: float = 25.0
+    init_max_pitch_deg: float = 25.0
+    init_max_expression: float = 0.6  # largest expression coefficient accepted as "near neutral"
+    init_patience: int = 30  # frames to wait for a good first frame before accepting any
+    reinit_max_yaw_deg: float = 50.0
+    lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
+    low_confidence: float = LOW_CONFIDENCE
+    id_frames: int = 15  # good frames after initialisation that refine the identity
+    seed: int = 0
+    debug: bool = False  # keep per-frame feature positions in FrameResult (for overlays)
+
+
+@dataclass
+class FrameResult:
+    index: int
+    time: float
+    status: str  # "ok" | "low_confidence" | "lost" | "reinit"
+    confidence: float
+    quaternion: np.ndarray  # (4,) [w, x, y, z], NaN when lost
+    rotation_deg: np.ndarray  # (3,) [pitch, yaw, roll] degrees (facecore.track.pose convention)
+    translation: np.ndarray  # (3,) mm, camera frame
+    focal_px: float
+    identity: np.ndarray  # (K_id,)
+    expression: np.ndarray  # (K_exp,)
+    landmarks: np.ndarray  # (68, 2) px, the model's landmarks projected
+    n_semantic: int = 0
+    n_silhouette: int = 0
+    n_interest: int = 0
+    timings: dict = field(default_factory=dict)  # seconds per stage
+    debug: dict = field(default_factory=dict)  # with config.debug: "mesh_uv", "semantic", "silhouette", "interest"
+
+
+def _default_predictor():
+    from facecore.landmarks import ShapePredictor
+
+    return ShapePredictor.load()
+
+
+class _HaarDetector:
+    """OpenCV Haar frontal-face detection, boxes mapped roughly to dlib's convention (left, top, right, bottom)."""
+
+    def __init__(self):
+        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
+        self.cc = cv2.CascadeClassifier(path)
+        if self.cc.empty():
+            raise RuntimeError(f"cannot load the Haar cascade {path}")
+
+    def __call__(self, gray):
+        min_side = max(24, int(0.12 * min(gray.shape[:2])))
+        r = self.cc.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5, minSize=(min_side, min_side))
+        out = []
+        for x, y, w, h in (r if len(r) else []):
+            out.append([x + 0.06 * w, y + 0.16 * h, x + 0.94 * w, y + 1.04 * h])
+        return out
+
+
+def _default_detector():
+    try:
+        from facecore.landmarks import detect as lm_detect  # the landmark front-end's detector, when present
+    except ImportError:
+        return _HaarDetector()
+
+    def run(gray):
+        res = lm_detect(gray)
+        boxes = []
+        for r in res if res is not None else []:
+            b = getattr(r, "box", r)
+            b = np.asarray(b, float).ravel()
+            boxes.append(b[:4])
+        return boxes
+
+    return run
+
+
+class Tracker:
+    """Streaming tracker for one clip: ``Tracker(width, height).process(frame) -> FrameResult``."""
+
+    def __init__(self, width: int, height: int, model: DeformableModel | None = None, predictor=None,
+                 detector=None, config: TrackerConfig | None = None):
+        self.cfg = config or TrackerConfig()
+        if model is None:
+            from facecore import model as head_model
+
+            model = DeformableModel.from_head_model(head_model.load(resolution="tracking"))
+        self.model = model
+        self.camera = Camera.for_image(width, height, focal_px=self.cfg.focal_px, fov_deg=self.cfg.fov_deg,
+                                       principal_point=self.cfg.principal_point)
+        self.predictor = predictor if predictor is not None else _default_predictor()
+        self.detector = detector if detector is not None else _default_detector()
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.inner = SurfacePoints(model.lm_tri[17:], model.lm_bary[17:])
+        face_tri = ~model.artificial[model.triangles].any(axis=1)
+        self.face_triangles = face_tri
+        self.keyframes = KeyframeStore()
+        self.identity = np.zeros(model.k_id)
+        self.neutral = model.neutral()
+        self.identity_fixed = False
+        self.id_acc = IdentityAccumulator(model, self.cfg.fit.beta_id)
+        self._frames_seen = 0
+        self._reset_tracking()
+
+    # ------------------------------------------------------------------ state
+    def _reset_tracking(self):
+        self.tracking = False
+        self.R = self.T = None
+        self.R_prev = self.T_prev = None
+        self.a_exp = np.zeros(self.model.k_exp)
+        self.prev_gray = None
+        self.prev_pts = np.zeros((0, 2), np.float32)
+        self.prev_surf = SurfacePoints.concat([])
+        self.low_count = 0
+        self.keyframes.clear()
+
+    @property
+    def initialised_once(self) -> bool:
+        return self.identity_fixed or self.id_acc.n_frames > 0
+
+    # ------------------------------------------------------------------ helpers
+    def _gray(self, image, index):
+        img = np.asarray(image)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3):
+            raise TrackerError(f"frame {index}: expected a uint8 (H, W) or (H, W, 3) image, got {img.dtype} "
+                               f"{img.shape}")
+        h, w = img.shape[:2]
+        if (w, h) != (self.camera.width, self.camera.height):
+            raise TrackerError(f"frame {index}: image is {w}x{h}, the tracker was set up for "
+                               f"{self.camera.width}x{self.camera.height}")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+    def _shape(self, a_exp=None):
+        return self.model.shape(neutral=self.neutral, a_exp=self.a_exp if a_exp is None else a_exp)
+
+    def _landmark_points(self, V, R, T) -> SurfacePoints:
+        jaw = self.model.jaw_vertices(V, R, T)
+        return SurfacePoints.concat([SurfacePoints.vertices(jaw), self.inner])
+
+    def _project(self, pts: SurfacePoints, V, R, T):
+        return self.camera.project_head(R, T, pts.eval(V))
+
+    def _semantic(self, gray, V, R, T, n_iter: int = 1):
+        pts = self._landmark_points(V, R, T)
+        proj = self._project(pts, V, R, T)
+        if not np.isfinite(proj).all():
+            return None, None
+        lm = proj
+        for _ in range(n_iter):
+            lm = self.predictor.predict_from_shape(gray, lm, mode="subpixel")
+        return pts, np.asarray(lm, float)
+
+    def _unit(self, T):
+        return float(unit_px(self.camera.focal_px, T[2], self.cfg.fit.unit_mm))
+
+    # ------------------------------------------------------------------ main entry
+    def process(self, frame, index: int | None = None, time: float | None = None) -> FrameResult:
+        """Track one frame: a ``facecore.video.Frame`` or a uint8 BGR/grey image (then give ``index``/``time``)."""
+        if hasattr(frame, "image"):
+            image, index, time = frame.image, frame.index, frame.time
+        else:
+            image = frame
+            index = self._frames_seen if index is None else index
+            time = float(index) if time is None else time
+        gray = self._gray(image, index)
+        self._frames_seen += 1
+        t0 = _time.perf_counter()
+        timings: dict = {}
+        res = None
+        if self.tracking:
+            res = self._track(gray, index, time, timings)
+        if res is None:
+            res = self._initialise(gray, index, time, timings)
+        timings["total"] = _time.perf_counter() - t0
+        res.timings = timings
+        return res
+
+    # ------------------------------------------------------------------ results
+    def _lost(self, index, time, timings, status="lost") -> FrameResult:
+        nan = np.full
+        return FrameResult(index, time, status, 0.0, nan(4, np.nan), nan(3, np.nan), nan(3, np.nan),
+                           self.camera.focal_px, self.identity.copy(), nan(self.model.k_exp, np.nan),
+                           nan((68, 2), np.nan), timings=timings)
+
+    def _result(self, index, time, status, conf, V, counts, debug) -> FrameResult:
+        pts = self._landmark_points(V, self.R, self.T)
+        lm = self._project(pts, V, self.R, self.T)
+        r = FrameResult(index, time, status, float(conf), matrix_to_quat(self.R), matrix_to_euler(self.R),
+                        self.T.copy(), self.camera.focal_px, self.identity.copy(), self.a_exp.copy(), lm,
+                        counts.get("semantic", 0), counts.get("silhouette", 0), counts.get("interest", 0))
+        if self.cfg.debug:
+            debug["mesh_uv"] = self.camera.project_head(self.R, self.T, V)
+            r.debug = debug
+        return r
+
+    # ------------------------------------------------------------------ initialisation
+    def _initialise(self, gray, index, time, timings) -> FrameResult:
+        t = _time.perf_counter()
+        boxes = self.detector(gray)
+        timings["detect"] = _time.perf_counter() - t
+        if not boxes:
+            self._reset_tracking()
+            return self._lost(index, time, timings)
+        box = max(boxes, key=lambda b: (b[2] - b[0]) * (b[3] - b[1]))
+        t = _time.perf_counter()
+        lm = np.asarray(self.predictor.predict(gray, box, mode="subpixel"), float)
+        timings["landmarks"] = _time.perf_counter() - t
+        t = _time.perf_counter()
+        try:
+            R, T, _, _ = solve_pnp(self.inner.eval(self.neutral), lm[17:], self.camera)
+        except (ValueError, np.linalg.LinAlgError):
+            return self._lost(index, time, timings)
+        pitch, yaw, _ = matrix_to_euler(R)
+        first = not self.initialised_once
+        waited = self._frames_seen > self.cfg.init_patience
+        max_yaw = self.cfg.init_max_yaw_deg if first else self.cfg.reinit_max_yaw_deg
+        if R[2, 2] > 0 or abs(yaw) > max_yaw or (first and abs(pitch) > self.cfg.init_max_pitch_deg and not waited):
+            timings["pose"] = _time.perf_counter() - t
+            return self._lost(index, time, timings)
+        a_exp = np.zeros(self.model.k_exp)
+        V = self.neutral
+        res = None
+        for it in range(2):
+            pts, lm2 = (self._landmark_points(V, R, T), lm) if it == 0 else self._semantic(gray, V, R, T)
+            if pts is None:
+                return self._lost(index, time, timings)
+            corr = Correspondences.make(pts, lm2, KIND_SEMANTIC, self.cfg.weight_semantic)
+            try:
+                res = fit_frame(self.model, corr, self.camera, R, T, a_exp, a_id=self.identity,
+                                fit_identity=first, neutral=None if first else self.neutral, cfg=self.cfg.fit)
+            except (ValueError, np.linalg.LinAlgError):
+                return self._lost(index, time, timings)
+            R, T, a_exp = res.R, res.T, res.a_exp
+            if first:
+                V = self.model.shape(a_id=res.a_id, a_exp=a_exp)
+            else:
+                V = self.model.shape(neutral=self.neutral, a_exp=a_exp)
+        timings["fit"] = _time.perf_counter() - t
+        if first and not waited and (np.max(a_exp) > self.cfg.init_max_expression
+                                     or res.confidence < self.cfg.low_confidence):
+            return self._lost(index, time, timings)
+        if res.confidence < self.cfg.low_confidence * 0.5:
+            return self._lost(index, time, timings)
+        if first:
+            self.identity = res.a_id
+            self.neutral = self.model.neutral(self.identity)
+            self.id_acc.add(corr, res.active, R, T, a_exp, self.camera)
+        self.R, self.T, self.a_exp = R, T, a_exp
+        self.R_prev, self.T_prev = R, T
+        self.tracking = True
+        self.low_count = 0
+        V = self._shape()
+        debug = {"semantic": corr.uv} if self.cfg.debug else {}
+        self._new_interest(gray, V, index, res.confidence, timings)
+        return self._result(index, time, "reinit", res.confidence, V, {"semantic": int(res.active.sum())}, debug)
+
+    # ------------------------------------------------------------------ tracking
+    def _track(self, gray, index, time, timings) -> FrameResult | None:
+        cfg = self.cfg
+        V = self._shape()
+        R, T = self.R, self.T
+        parts = []
+        debug = {}
+        # 1. interest points: previous frame + key-frames
+        t = _time.perf_counter()
+        if cfg.use_interest and len(self.prev_pts):
+            p1, ok = track(self.prev_gray, gray, self.prev_pts)
+            if ok.any():
+                parts.append(Correspondences.make(self.prev_surf.subset(np.flatnonzero(ok)), p1[ok], KIND_INTEREST,
+                                                  cfg.weight_interest))
+            if cfg.use_keyframes:
+                for kf in self.keyframes.select(R, exclude_index=None):
+                    init = self.camera.project_head(R, T, kf.points.eval(V))
+                    good = np.isfinite(init).all(axis=1)
+                    if good.sum() < 4:
+                        continue
+                    q, ok2 = track(kf.gray, gray, kf.pts[good], init=init[good].astype(np.float32))
+                    if ok2.any():
+                        sel = np.flatnonzero(good)[ok2]
+                        parts.append(Correspondences.make(kf.points.subset(sel), q[ok2], KIND_INTEREST,
+                                                          cfg.weight_interest))
+        interest = Correspondences.concat(parts)
+        timings["interest"] = _time.perf_counter() - t
+        # 2. robust initial pose
+        t = _time.perf_counter()
+        cands = [(R, T)]
+        if self.R_prev is not None:
+            dR = R @ self.R_prev.T
+            cands.append((dR @ R, T + (T - self.T_prev)))
+        if len(interest) >= 8:
+            try:
+                rr = ransac_pose(interest.points.eval(V), interest.uv, self.camera, n_hypotheses=cfg.n_hypotheses,
+                                 candidates=cands, rng=self.rng, T_rho=cfg.fit.T_rho, unit_mm=cfg.fit.unit_mm,
+                                 reference=(R, T), refine_iters=5)
+                R0, T0 = rr.R, rr.T
+            except (ValueError, np.linalg.LinAlgError):
+                R0, T0 = R, T
+        else:
+            R0, T0 = R, T
+        timings["ransac"] = _time.perf_counter() - t
+        # the face must still be in the picture
+        centre = self.camera.project(T0[None])[0]
+        if not (np.isfinite(centre).all() and -0.1 * self.camera.width < centre[0] < 1.1 * self.camera.width
+                and -0.1 * self.camera.height < centre[1] < 1.1 * self.camera.height):
+            self._reset_tracking()
+            return self._lost(index, time, timings)
+        # 3. semantic features from the projected model
+        t = _time.perf_counter()
+        pts, lm = self._semantic(gray, V, R0, T0)
+        timings["landmarks"] = _time.perf_counter() - t
+        if pts is None:
+            self._reset_tracking()
+            return self._lost(index, time, timings)
+        inside = (lm[:, 0] >= 0) & (lm[:, 0] < self.camera.width) & (lm[:, 1] >= 0) & (lm[:, 1] < self.camera.height)
+        if inside.mean() < 0.6:
+            self._reset_tracking()
+            return self._lost(index, time, timings)
+        sem = Correspondences.make(pts.subset(np.flatnonzero(inside)), lm[inside], KIND_SEMANTIC, cfg.weight_semantic)
+        # 4. silhouette
+        t = _time.perf_counter()
+        sil = None
+        if cfg.use_silhouette:
+            mm = render(V, self.model.triangles, R0, T0, self.camera, scale=cfg.meshmap_scale)
+            sm = match_silhouette(gray, mm, self.model, step_px=cfg.silhouette_step_px,
+                                  search_px=2.0 * self._unit(T0))
+            if len(sm.uv):
+                sil = Correspondences.make(sm.points, sm.uv, KIND_SILHOUETTE, cfg.weight_silhouette)
+                if cfg.debug:
+                    debug["silhouette"] = sm.uv
+        timings["silhouette"] = _time.perf_counter() - t
+        corr = Correspondences.concat([sem, sil, interest])
+        if cfg.debug:
+            debug["semantic"] = sem.uv
+            debug["interest"] = interest.uv
+        # 5. hierarchical fit
+        t = _time.perf_counter()
+        try:
+            res = fit_frame(self.model, corr, self.camera, R0, T0, self.a_exp, a_id=self.identity,
+                            neutral=self.neutral, cfg=cfg.fit, exp_prev=self.a_exp)
+        except (ValueError, np.linalg.LinAlgError):
+            self._reset_tracking()
+            return self._lost(index, time, timings)
+        timings["fit"] = _time.perf_counter() - t
+        conf = res.confidence
+        if res.R[2, 2] > 0.3 or rotation_angle_deg(res.R, R) > 60:
+            conf = 0.0  # a flip is never a valid track
+        counts = res.kept_counts(corr.kind)
+        if conf < cfg.low_confidence:
+            self.low_count += 1
+            if self.low_count >= cfg.lost_after or conf < 0.02:
+                self._reset_tracking()
+                r = self._lost(index, time, timings)
+                r.confidence = float(conf)
+                return r
+            status = "low_confidence"
+        else:
+            self.low_count = 0
+            status = "ok"
+        self.R_prev, self.T_prev = self.R, self.T
+        self.R, self.T, self.a_exp = res.R, res.T, res.a_exp
+        V = self._shape()
+        # identity refinement over the first good frames
+        if not self.identity_fixed and status == "ok":
+            self.id_acc.add(corr, res.active, self.R, self.T, self.a_exp, self.camera)
+            if self.id_acc.n_frames >= 3:
+                self.identity = self.id_acc.solve()
+                self.neutral = self.model.neutral(self.identity)
+                V = self._shape()
+            if self.id_acc.n_frames >= cfg.id_frames:
+                self.identity_fixed = True
+        # 6. new interest points for the next frame
+        self._new_interest(gray, V, index, conf if status == "ok" else 0.0, timings)
+        return self._result(index, time, status, conf, V, counts, debug)
+
+    def _new_interest(self, gray, V, index, conf, timings):
+        t = _time.perf_counter()
+        self.prev_gray = gray
+        if not self.cfg.use_interest:
+            timings["corners"] = _time.perf_counter() - t
+            return
+        mm = render(V, self.model.triangles, self.R, self.T, self.camera, scale=1.0, allowed=self.face_triangles)
+        mask = cv2.erode((mm.ids > 0).astype(np.uint8), np.ones((5, 5), np.uint8))
+        spacing = max(3.0, 1.2 * self._unit(self.T))
+        pts = detect_corners(gray, mask, self.cfg.max_corners, min_distance=spacing)
+        surf, hit = backproject(pts, mm, self.model.triangles)
+        self.prev_pts = pts[hit]
+        self.prev_surf = surf
+        if self.cfg.use_keyframes:
+            self.keyframes.offer(Keyframe(index, gray, self.prev_pts.copy(), surf, self.R.copy(), self.T.copy(), conf))
+        timings["corners"] = _time.perf_counter() - t
