@@ -5,8 +5,8 @@ track, its head quaternions.
 * ``TRACK.npz``: ``facecore.track.trackfile.Track``. Its head rotation is the track's quaternion (camera
   frame, converted by ``mapping``); its ARKit weights are the track's expression coefficients of the 52
   ARKit units (``expression_names``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
-  the FAP stage's estimator (``facecore.fap.estimate.clip_from_track``) when it is available; without it
-  the clip carries only head FAPs and ARKit weights (``InputInfo.notes`` says so).
+  the FAP stage's estimator (``facecore.fap.estimate.estimate``, which needs ``facecore.fdt``) when it is
+  available; without it the clip carries only head FAPs and ARKit weights (``InputInfo.notes`` says so).
 """
 
 from __future__ import annotations
@@ -85,24 +85,22 @@ def clip_from_track_basic(track, name: str = ""):
                    arkit=arkit, arkit_names=names)
 
 
-def _estimator():
-    try:
-        from facecore.fap import estimate  # the FAP stage's Track -> FapClip
-    except ImportError:
-        return None
-    return getattr(estimate, "clip_from_track", None)
-
-
 def from_track(track, path: str = "", notes: list | None = None):
-    """``FapClip`` for a ``Track``: the FAP estimator's when available, else ``clip_from_track_basic``."""
+    """``FapClip`` for a ``Track``: the FAP estimator's when available, else ``clip_from_track_basic``.
+    The ARKit weights are the track's own ARKit expression coefficients either way."""
     notes = notes if notes is not None else []
-    est = _estimator()
     basic = clip_from_track_basic(track, name=Path(path).stem if path else "")
-    if est is None:
-        notes.append("FAP estimation from a track is not available (facecore.fap.estimate.clip_from_track); "
-                     "the clip carries head rotation and ARKit weights only")
+    try:
+        from facecore.fap import estimate as est
+    except ImportError as exc:
+        notes.append(f"FAP estimation is not available ({exc}); the clip carries head rotation and ARKit "
+                     "weights only")
         return basic
-    clip = est(track)
+    try:
+        clip, _report = est.estimate(track, name=str(path) or None)
+    except (ValueError, RuntimeError, ImportError, OSError) as exc:
+        notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and ARKit weights only")
+        return basic
     if clip.arkit is None and basic.arkit is not None:
         clip.arkit, clip.arkit_names = basic.arkit, basic.arkit_names
     return clip
