@@ -120,6 +120,13 @@ def class_report():
     return rep
 
 out["classes"] = class_report() if pkg else []
+# Add-on modules that define CLASSES but were not imported by register() (their classes would be
+# silently missing): every such .py file of the installed add-on must be loaded.
+pkg_dir = os.path.dirname(out["pkg_file"] or ".")
+out["unloaded_class_modules"] = sorted(
+    f[:-3] for f in os.listdir(pkg_dir) if f.endswith(".py") and f != "__init__.py"
+    and "\nCLASSES" in "\n" + open(os.path.join(pkg_dir, f)).read()
+    and f"{pkg.__name__}.{f[:-3]}" not in sys.modules) if pkg else []
 out["ops"] = sorted(dir(bpy.ops.facecore))
 for c in out["classes"]:
     if c["is_operator"]:
@@ -139,8 +146,14 @@ img = np.zeros((40, 60, 3), np.uint8); img[10:20, 10:30] = 255
 out["cv2_gray_sum"] = int(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).sum())
 out["scipy_min"] = float(scipy.optimize.minimize_scalar(lambda x: (x - 3.0) ** 2).x)
 out["trimesh_box_volume"] = float(trimesh.creation.box(extents=(1, 2, 3)).volume)
-import facecore.video, facecore.samples
+import facecore.video, facecore.samples, facecore.paths
 out["files"]["facecore.video"] = facecore.video.__file__
+# Package data (models, tables) is read from the installed wheel.
+data = facecore.paths.PACKAGE_DATA
+out["package_data_dir"] = str(data)
+out["package_data_files"] = sorted(
+    os.path.relpath(os.path.join(r, f), data) for r, _, fs in os.walk(data) for f in fs
+    if "__pycache__" not in r) if os.path.isdir(data) else []
 
 repos = bpy.context.preferences.extensions.repos
 idx = next(i for i, r in enumerate(repos) if r.module == "user_default")
@@ -193,6 +206,12 @@ def test_install_enable_import_uninstall(addon_zip, tmp_path):
         assert Path(r["files"][mod]).is_relative_to(site), (mod, r["files"][mod])
     assert not Path(r["files"]["numpy"]).is_relative_to(bur), "numpy must come from Blender"
     assert r["facecore_version"] == facecore.__version__
+    assert r["unloaded_class_modules"] == [], "add-on modules with CLASSES that register() never imported"
+    assert Path(r["package_data_dir"]).is_relative_to(site)
+    repo_data = REPO / "facecore" / "data"
+    want = sorted(str(p.relative_to(repo_data)) for p in repo_data.rglob("*")
+                  if p.is_file() and "__pycache__" not in p.parts) if repo_data.is_dir() else []
+    assert r["package_data_files"] == want
     assert r["cv2_gray_sum"] == 255 * 10 * 20
     assert abs(r["scipy_min"] - 3.0) < 1e-6
     assert abs(r["trimesh_box_volume"] - 6.0) < 1e-9
