@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from facecore.fap import table
+
 N_NEUTRAL = 10  # frames averaged for the default neutral
 WELL_TRACKED = 0.6  # confidence a "well-tracked" frame needs for the default neutral
 AUTO_WINDOW_S = 0.5
@@ -151,12 +153,28 @@ def calibrate(track, model, fdt=None, method="first", min_confidence: float = 0.
     q_n = mean_quaternion(track.quaternion[rows])
     ident = np.asarray(track.identity, dtype=np.float64)
     S_id = model.shape(ident[: len(model.id_basis)], e_n[:K])
-    fapu0 = fdt.fapu(S_id) if fdt is not None and hasattr(fdt, "fapu") else measure_fapu0(model, S_id)
+    fapu0 = neutral_fapu0(model, S_id, fdt)
     bad = [k for k, v in fapu0.items() if not (np.isfinite(v) and v > 0)]
     if bad:
         raise CalibrationError(f"{name}: FAPU {bad} not positive on the neutral shape ({fapu0})")
     return Neutral(frames=rows, method=how, expression=e_n, quaternion=q_n, shape=S_id,
                    fapu0={k: float(v) for k, v in fapu0.items()})
+
+
+def neutral_fapu0(model, shape: np.ndarray, fdt=None) -> dict:
+    """FAPU0 distances (mm) of ``shape``: ``fdt.fapu(shape)`` when the table object has it (the
+    synthetic one), else ``facecore.fdt.fapu(model, shape)`` (the packaged table's definition), else
+    :func:`measure_fapu0`. Only the five distances are returned (no "AU")."""
+    if fdt is not None and hasattr(fdt, "fapu"):
+        out = fdt.fapu(shape)
+    else:
+        try:
+            from facecore import fdt as fdtmod
+
+            out = fdtmod.fapu(model, shape)
+        except (ImportError, AttributeError):
+            out = measure_fapu0(model, shape)
+    return {k: float(out[k]) for k in table.FAPU_NAMES}
 
 
 def measure_fapu0(model, shape: np.ndarray) -> dict:

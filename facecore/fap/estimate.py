@@ -91,7 +91,11 @@ class FapEstimator:
         ids = [int(x) for x in fdt.fap_ids]
         ranges = np.asarray(fdt.ranges, dtype=np.float64)
         self.fapu0 = dict(neutral.fapu0)
-        self.fapu0_mean = dict(fdt.fapu(model.mean)) if hasattr(fdt, "fapu") else cal.measure_fapu0(model, model.mean)
+        # the FAPUs the FDT basis was measured with (its mean head)
+        if isinstance(getattr(fdt, "fapu0", None), dict):
+            self.fapu0_mean = {k: float(fdt.fapu0[k]) for k in table.FAPU_NAMES}
+        else:
+            self.fapu0_mean = cal.neutral_fapu0(model, model.mean, fdt)
         keep, self.unobservable = [], []
         for j, num in enumerate(ids):
             if num in table.HEAD_ROTATION or num < 3:

@@ -1,0 +1,110 @@
+"""ARKit names (spelling variants, scheme detection) and the FAP -> ARKit mapping table."""
+
+import json
+
+import numpy as np
+import pytest
+
+from facecore.fap import arkit
+from facecore.fap.clip import N_FAPS
+
+SCHEMES = ["apple", "arkit_raw", "livelink", "snake", "blender"]
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_every_name_resolves_from_every_scheme(scheme):
+    for n in arkit.NAMES:
+        assert arkit.resolve(arkit.spell(n, scheme)) == n, (n, arkit.spell(n, scheme))
+
+
+@pytest.mark.parametrize("name, canon", [
+    ("eyeBlinkLeft", "eyeBlinkLeft"), ("eyeBlink_L", "eyeBlinkLeft"), ("EyeBlinkLeft", "eyeBlinkLeft"),
+    ("eye_blink_left", "eyeBlinkLeft"), ("eyeBlink.L", "eyeBlinkLeft"), ("eyeBlinkL", "eyeBlinkLeft"),
+    ("EYEBLINK_R", "eyeBlinkRight"), ("blendShape1.mouthSmile_R", "mouthSmileRight"),
+    ("head:jawOpen", "jawOpen"), ("ARKit_cheekPuff", "cheekPuff"), (" mouthRollLower ", "mouthRollLower"),
+    ("mouthRollUpper", "mouthRollUpper"), ("jawLeft", "jawLeft"), ("JawRight", "jawRight"),
+    ("mouth_left", "mouthLeft"), ("tongue_out", "tongueOut"), ("Left_eyeBlink", "eyeBlinkLeft"),
+    ("_neutral", None), ("Basis", None), ("browInnerUp_L", None), ("eyeBlink", None), ("", None),
+    ("mouthSmile", None), ("open_jaw", None),
+])
+def test_resolve_examples(name, canon):
+    assert arkit.resolve(name) == canon
+
+
+def test_detect_scheme():
+    for scheme in SCHEMES:
+        names = ["Basis"] + [arkit.spell(n, scheme) for n in arkit.NAMES]
+        rep = arkit.detect_scheme(names)
+        assert rep.scheme == scheme, (scheme, rep.counts)
+        assert rep.unmatched == ["Basis"] and not rep.missing
+        assert rep.matched["eyeBlinkLeft"] == arkit.spell("eyeBlinkLeft", scheme)
+    mp = arkit.detect_scheme(["_neutral"] + list(arkit.NAMES[:30]))
+    assert mp.scheme == "mediapipe" and len(mp.missing) == 22
+    mixed = arkit.detect_scheme([arkit.spell(n, s) for n, s in zip(arkit.NAMES, SCHEMES * 11)])
+    assert mixed.scheme == "mixed"
+    assert arkit.detect_scheme(["Key 1", "Basis"]).scheme == "none"
+
+
+def test_mirror_names():
+    assert arkit.mirror_names(["eyeBlinkLeft", "jawOpen", "mouthRight"]) == ["eyeBlinkRight", "jawOpen", "mouthLeft"]
+
+
+def test_package_copy_is_the_fdt_table():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "fdt" / "arkit_map.json").read_bytes() == arkit.MAP_FILE.read_bytes()
+    doc = arkit.load_map()
+    assert doc["names"] == list(arkit.NAMES)
+    assert set(doc["signatures"]) | set(doc["rules"]) == set(arkit.NAMES)
+    ev = doc["evaluation"]
+    assert ev["rms_weight_error"] < ev["rms_weight_error_alternative_displacement_fit"]
+
+
+def _values(pairs):
+    v = np.zeros((1, N_FAPS))
+    m = np.zeros((1, N_FAPS), bool)
+    for k, x in pairs.items():
+        v[0, k - 1] = x
+        m[0, k - 1] = True
+    return v, m
+
+
+def test_rules_for_gaze_and_tongue():
+    mapper = arkit.ArkitMapper()
+    w = mapper.weights(*_values({23: 26000.0, 26: -35000.0, 45: 2000.0}))[0]
+    got = dict(zip(arkit.NAMES, w))
+    assert got["eyeLookOutLeft"] == pytest.approx(0.5) and got["eyeLookInLeft"] == 0
+    assert got["eyeLookUpRight"] == pytest.approx(1.0) and got["tongueOut"] == 1.0
+
+
+def test_neutral_faps_give_zero_weights():
+    doc = arkit.load_map()
+    v, m = _values({k: 0.0 for k in doc["fap_ids"]})
+    assert np.abs(arkit.ArkitMapper(doc).weights(v, m)).max() < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", ["jawOpen", "eyeBlinkLeft", "eyeBlinkRight", "mouthSmileLeft",
+                                 "mouthSmileRight", "browInnerUp", "mouthPucker", "browOuterUpLeft"])
+def test_real_model_key_round_trip(key):
+    """A single ARKit shape at 0.8 on the real model -> FAPs (FDT least squares) -> ARKit weights."""
+    fdt = pytest.importorskip("facecore.fdt", reason="facecore.fdt (the FAP table) is not in this build")
+    from facecore import model as hm
+    from facecore.fap.solver import BoxLSQ
+
+    m, f = hm.load("full"), fdt.load()
+    n = len(f.fap_ids)
+    s = BoxLSQ(np.asarray(f.basis, float).reshape(n, -1).T, f.ranges[:, 0], f.ranges[:, 1])
+    d = 0.8 * np.asarray(m.exp_basis[m.exp_index(key)], float)
+    a = s.solve(d, warm=False)
+    vals = np.zeros((1, N_FAPS))
+    vals[0, [int(i) - 1 for i in f.fap_ids]] = a
+    mask = vals != 0
+    mask[0, [int(i) - 1 for i in f.fap_ids]] = True
+    w = dict(zip(arkit.NAMES, arkit.ArkitMapper().weights(vals, mask)[0]))
+    assert max(w, key=w.get) == key, sorted(w.items(), key=lambda kv: -kv[1])[:4]
+    assert abs(w[key] - 0.8) < 0.2
+    mirror = arkit.mirror_names([key])[0]
+    if mirror != key:
+        assert w[mirror] < 0.2
