@@ -4,7 +4,8 @@ Figures (median of several full passes over the clip, in one process):
 * decode ms/frame through ``facecore.video.open`` (Frame objects, index/time bookkeeping),
   peer: a bare ``cv2.VideoCapture.read`` loop on the same file;
 * the same with ``.gray()`` conversion per frame, peer: read + cv2.cvtColor;
-* seek + read of a random frame (ms), peer: cv2 set(CAP_PROP_POS_FRAMES) + read.
+* seek + read of a random frame (ms), peer: cv2 set(CAP_PROP_POS_FRAMES) + read;
+* resident-memory growth over repeated full passes (MB): streaming must not grow with clip length.
 """
 
 from __future__ import annotations
@@ -13,6 +14,13 @@ import cv2
 import numpy as np
 
 from facecore import video
+
+
+def _rss_mb() -> float:
+    import os
+
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 def _raw_pass(path, gray=False):
@@ -75,5 +83,17 @@ def run(ctx):
         "value": 1e3 * t_fc, "unit": "ms",
         "peer": "cv2 set(POS_FRAMES)+read", "peer_value": 1e3 * t_cv,
         "note": f"{len(targets)} random frames, median of 3",
+    })
+
+    passes = 2 if ctx.quick else 4
+    _facecore_pass(path, gray=True)
+    base = _rss_mb()
+    for _ in range(passes):
+        _facecore_pass(path, gray=True)
+    rows.append({
+        "figure": "RSS growth streaming cap12 (facecore.video)",
+        "value": _rss_mb() - base, "unit": "MB",
+        "note": f"{passes} more full passes ({passes * n} frames) after one warm-up pass; "
+                f"all frames kept would be {passes * n * 400 * 300 * 3 / 2**20:.0f} MB",
     })
     return rows
