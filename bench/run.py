@@ -29,6 +29,9 @@ The ``ctx`` handed to ``run`` offers:
 * ``ctx.sample(name)``: ``facecore.samples.fetch(name)``, the cached sample media path.
 * ``ctx.log(*args)``: progress output on stderr, prefixed with the module name.
 
+``BLENDER_USER_RESOURCES`` is set to a temporary folder (unless already set), so benchmarks that
+import ``bpy`` leave the user's Blender configuration alone.
+
 A module that raises, or returns malformed figures, is reported (traceback on stderr, an ``error``
 entry in the JSON) and the remaining modules still run; the exit status is then 1.
 """
@@ -255,6 +258,14 @@ def main(argv=None) -> int:
             print(f"{name}\t{path.relative_to(REPO)}")
         return 0
     only = [o.strip() for item in (args.only or []) for o in item.split(",") if o.strip()]
+    # Benchmarks that import bpy must not touch the user's Blender config: isolate it like the
+    # tests do (set before any module imports bpy), unless the caller chose a folder.
+    tmp_blender = None
+    if "BLENDER_USER_RESOURCES" not in os.environ:
+        import tempfile
+
+        tmp_blender = tempfile.mkdtemp(prefix="facecore-bench-blender-")
+        os.environ["BLENDER_USER_RESOURCES"] = tmp_blender
     out_dir = (args.out.parent if args.out else REPO / "bench" / "results") / "artefacts"
     t0 = time.perf_counter()
     figures, errors, durations = run_all(only=only, quick=args.quick, out_dir=out_dir)
@@ -274,6 +285,10 @@ def main(argv=None) -> int:
         }
         args.out.write_text(json.dumps(doc, indent=2) + "\n")
         print(f"\nwrote {args.out}", file=sys.stderr)
+    if tmp_blender:
+        import shutil
+
+        shutil.rmtree(tmp_blender, ignore_errors=True)
     return 1 if errors else 0
 
 
