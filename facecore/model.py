@@ -184,7 +184,7 @@ def _read(path: str) -> dict:
         raise ModelError(f"{p}: head model missing; build it with `python -m fdt.build_model`")
     with np.load(p, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
-    if int(data.get("format_version", -1)) != 1:
+    if int(np.asarray(data.get("format_version", -1)).reshape(-1)[0]) != 1:
         raise ModelError(f"{p}: unsupported format_version {data.get('format_version')}")
     return data
 

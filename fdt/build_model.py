@@ -37,7 +37,6 @@ IDENTITY_DIRS = ("head", "nose", "mouth", "eyes", "chin", "cheek", "forehead", "
 # MakeHuman's macro targets: ethnicity x gender x age and the universal muscle/weight mixes (height and
 # proportion targets are mostly a similarity of the head and add nothing after normalisation).
 MACRO_DIR = "anny/data/mpfb2/targets/macrodetails/"
-YOUNG_ADULT = [f"{e}-{g}-young" for e in ("african", "asian", "caucasian") for g in ("female", "male")]
 MH_UNITS_DIR = "anny/data/mpfb2/targets/expression/units/"
 ETHNICITIES = ("african", "asian", "caucasian")
 HELPER_GROUPS = {
@@ -49,7 +48,9 @@ HELPER_GROUPS = {
     "eyelashes_l": ("helper-l-eyelashes-1", "helper-l-eyelashes-2"),
     "eyelashes_r": ("helper-r-eyelashes-1", "helper-r-eyelashes-2"),
 }
-ENERGY_KEPT = 0.99  # identity PCA: keep the components holding 99 % of the normalised target energy
+ENERGY_KEPT = 0.95  # identity PCA: components beyond 95 % of the prior energy are local slider lumps
+TAU_LOCAL = 0.07  # prior std of a local identity slider (slider range -1..1)
+TAU_MACRO = 0.12  # prior std of an adult macro target weight
 TRACKING_VERTICES = 520
 
 
@@ -221,11 +222,22 @@ class Builder:
 
     # -- identity -------------------------------------------------------------------------------------
     def identity(self):
+        """Identity PCA over similarity-normalised targets with a slider-weight prior.
+
+        Model: identity = mean + sum_i w_i d_i over the normalised target fields d_i (and their mirror images),
+        with independent weights w_i ~ N(0, tau_i^2): tau = TAU_LOCAL for the local sliders (head, nose, mouth,
+        eyes, ...) and TAU_MACRO for the adult macro targets (ethnicity x gender x young/old, universal
+        muscle/weight); baby and child macros are left out (performers are adults). The covariance is
+        sum_i tau_i^2 d_i d_i^T, so the PCA of the tau-weighted fields gives both the directions and the prior
+        standard deviations directly. The taus were chosen by looking at sample sheets (fdt/README.md): 1-sigma
+        samples plausible, 2-sigma still human; this gives about 3.6 mm per-vertex RMS at 1 sigma.
+        """
         src, hv = self.src, self.hv
         members = [n for d in IDENTITY_DIRS for n in src.list(f"anny/data/mpfb2/targets/{d}/")]
-        macros = [n for n in src.list(MACRO_DIR) if n.count("/") == MACRO_DIR.count("/")]
+        macros = [n for n in src.list(MACRO_DIR) if n.count("/") == MACRO_DIR.count("/")
+                  and "-baby" not in n and "-child" not in n]
         base = self.mean
-        samples, names, young = [], [], []
+        fields, weights, names = [], [], []
         for m in members + macros:
             d = src.dense_target(m, self.N)[hv] * 100.0
             if np.abs(d).max() < 1e-9:
@@ -235,38 +247,25 @@ class Builder:
             rms = float(np.sqrt((dn ** 2).sum(1).mean()))
             if rms < 0.05:  # pure similarity (e.g. head-scale-*) or negligible on the head
                 continue
-            stem = m.rsplit("/", 1)[1].split(".target")[0]
-            samples.append(dn)
-            names.append(stem)
-            if stem in YOUNG_ADULT:
-                young.append(dn)
-        X = np.array(samples)  # (n, V, 3)
+            fields.append(dn)
+            weights.append(TAU_MACRO if m.startswith(MACRO_DIR) else TAU_LOCAL)
+            names.append(m.rsplit("/", 1)[1].split(".target")[0])
+        X = np.array(fields) * np.array(weights)[:, None, None]
         Xm = np.array([mirror_field(x, self.mirror) for x in X])
-        A = np.concatenate([X, Xm]).reshape(2 * len(X), -1)
-        U, S, Vt = np.linalg.svd(A, full_matrices=False)
+        A = np.concatenate([X, Xm]).reshape(2 * len(X), -1) / np.sqrt(2.0)
+        _, S, Vt = np.linalg.svd(A, full_matrices=False)
         energy = np.cumsum(S ** 2) / np.sum(S ** 2)
         K = int(np.searchsorted(energy, ENERGY_KEPT) + 1)
-        basis = fix_sign(Vt[:K])
-        # Prior scale: a random identity  sum_i w_i d_i  with independent slider weights w_i ~ N(0, tau^2) has
-        # PCA standard deviations tau * S_k / sqrt(2) (each target is counted twice, once mirrored). tau is set
-        # so that the expected per-vertex RMS displacement equals the RMS of the six young-adult macro targets
-        # (ethnicity x gender, the only population-level variation in the source) times 1.5 (individual
-        # variation on top of group means).
-        Y = np.array(young)
-        rms_young = float(np.sqrt((Y ** 2).sum(2).mean()))
-        target_rms = 1.5 * rms_young
-        full = S / np.sqrt(2)
-        tau = target_rms * np.sqrt(len(base)) / np.sqrt(np.sum(full ** 2))
-        sigma = tau * full[:K]
-        self.id_basis = basis.reshape(K, -1, 3)
-        self.id_sigma = sigma
+        self.id_basis = fix_sign(Vt[:K]).reshape(K, -1, 3)
+        self.id_sigma = S[:K]
+        rms1 = float(np.sqrt(np.sum(S[:K] ** 2) / len(base)))
         self.meta.update(identity_targets=len(names), identity_components=K,
-                         identity_energy={str(k): float(energy[k - 1]) for k in (10, 20, 35, 50, K)},
-                         identity_tau=float(tau), young_adult_rms_mm=rms_young,
-                         identity_rms_1sigma_mm=float(np.sqrt(np.sum(sigma ** 2) / len(base))))
+                         identity_energy={str(k): float(energy[k - 1]) for k in (10, 20, 32, 50, 76) if k <= len(S)},
+                         identity_tau_local=TAU_LOCAL, identity_tau_macro=TAU_MACRO,
+                         identity_rms_1sigma_mm=rms1)
         self.log(f"identity: {len(names)} targets -> {K} components ({ENERGY_KEPT:.0%} energy); "
-                 f"energy at 20/35: {energy[19]:.3f}/{energy[34]:.3f}; young-adult RMS {rms_young:.2f} mm; "
-                 f"tau {tau:.3f}; sigma_1 {sigma[0]:.1f}")
+                 f"energy at 10/20: {energy[9]:.3f}/{energy[19]:.3f}; 1-sigma per-vertex RMS {rms1:.2f} mm; "
+                 f"sigma_1 {S[0]:.1f}")
 
     # -- expression -----------------------------------------------------------------------------------
     def expression(self):
@@ -461,6 +460,13 @@ class Builder:
             if d.max() > 0:
                 ears |= d > 0.7 * d.max()
         ear_v = np.nonzero(ears)[0]
+        # ear feature points: 10.1 top of the left ear, 10.3 back of the left ear (the ear proper, x > 0)
+        el = ear_v[v[ear_v, 0] > 0]
+        self.fp["10.1"] = vertex_point(self.tris, int(el[np.argmax(v[el, 1])]))
+        self.fp["10.3"] = vertex_point(self.tris, int(el[np.argmin(v[el, 2])]))
+        for a, b in (("10.1", "10.2"), ("10.3", "10.4")):
+            self.fp[b] = (self.mirror[self.fp[a][0]], self.fp[a][1].copy())
+        self.ear_vertices = ear_v
         neck_band = mo.grow(self.loops["neck"], nb, 3)
         # scalp: above the hair line (taken 0.9 x the lid-to-brow distance + 20 mm above the brows) or behind
         # the ears
@@ -476,6 +482,7 @@ class Builder:
         for k in ("mouth", "eye_l", "eye_r"):
             inner[mo.grow(self.loops[k], nb, 2)] = True
         inner[self.lip_vertices] = True
+        inner |= inner[self.mirror]
         self.artificial = np.nonzero(artificial)[0]
         self.silhouette = np.nonzero(~artificial & ~inner)[0]
         # jaw chains: for each jaw landmark j, the vertices of the lower face near the horizontal line (cheek
@@ -553,6 +560,7 @@ class Builder:
             "track_vertices": self.track_vertices.astype(np.int32),
             "track_triangles": self.track_triangles.astype(np.int32),
             "helper_names": np.array(list(self.helper)),
+            "ear_vertices": self.ear_vertices.astype(np.int32),
         }
         for k in ("neck", "mouth", "eye_l", "eye_r"):
             out[f"loop_{k}"] = self.loops[k].astype(np.int32)
@@ -578,7 +586,7 @@ class Builder:
 def array_sha256(a: np.ndarray) -> str:
     h = hashlib.sha256()
     h.update(str(a.dtype).encode() + str(a.shape).encode())
-    h.update(np.ascontiguousarray(a).tobytes())
+    h.update(np.array(a, order="C", copy=True).tobytes())
     return h.hexdigest()
 
 
@@ -594,7 +602,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             b = io.BytesIO()
-            np.lib.format.write_array(b, np.ascontiguousarray(a), allow_pickle=False)
+            np.lib.format.write_array(b, np.array(a, order="C", copy=True), allow_pickle=False)
             zf.writestr(info, b.getvalue(), compresslevel=9)
     Path(path).write_bytes(buf.getvalue())
 

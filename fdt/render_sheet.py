@@ -53,7 +53,7 @@ def pose_R(yaw: float) -> np.ndarray:
 
 
 def landmark_panel(m, shape, yaw, size=(620, 560), scale=2.2, labels=False):
-    cam = Camera(size=size, scale=scale, centre=(0, -45, 0), yaw=yaw)
+    cam = Camera(size=size, scale=scale, centre=(0, 0, 0), yaw=yaw)
     img, zb = render(cam, head_meshes(m, shape))
     img = np.ascontiguousarray(img[:, :, ::-1])
     lm = m.landmarks_3d(shape)
