@@ -67,6 +67,10 @@ def _mesh_object(part, collection, rig):
     me.update(calc_edges=True)
     me.validate(verbose=False)
     me.materials.append(_material(part.material))
+    for extra in part.extra_materials:
+        me.materials.append(_material(extra))
+    if part.face_material is not None:
+        me.polygons.foreach_set("material_index", np.asarray(part.face_material, dtype=np.int32))
     me.shade_smooth() if hasattr(me, "shade_smooth") else None
     ob = bpy.data.objects.new(part.name, me)
     collection.objects.link(ob)

@@ -33,6 +33,10 @@ MATERIALS = {  # name -> RGBA base colour (linear)
     "facecore_teeth": (0.90, 0.88, 0.80, 1.0),
     "facecore_tongue": (0.70, 0.25, 0.25, 1.0),
     "facecore_lashes": (0.05, 0.04, 0.03, 1.0),
+    "facecore_lips": (0.55, 0.22, 0.22, 1.0),
+    "facecore_brows": (0.12, 0.08, 0.05, 1.0),
+    "facecore_iris": (0.20, 0.12, 0.06, 1.0),
+    "facecore_pupil": (0.01, 0.01, 0.01, 1.0),
 }
 
 
@@ -49,6 +53,8 @@ class MeshPart:
     material: str
     shape_keys: dict = field(default_factory=dict)  # key name -> (V, 3) absolute positions, metres
     slider_min: dict = field(default_factory=dict)  # key name -> slider_min (< 0 for bidirectional FAPs)
+    extra_materials: list = field(default_factory=list)  # material slots 1.. (slot 0 = ``material``)
+    face_material: np.ndarray | None = None  # (T,) int slot per triangle, or None (all slot 0)
 
 
 @dataclass
@@ -79,6 +85,7 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
     head = MeshPart("facecore_head", to_blender(mean), np.asarray(model.triangles, dtype=np.int64), "facecore_skin")
+    _paint_head(head, model, mean)
     fap_keys, fap_ranges = [], {}
     for i, k in enumerate(ids):
         lo, hi = ranges[i]
@@ -105,6 +112,8 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
                else "facecore_tongue" if "tongue" in hname else "facecore_skin")
         v = np.asarray(verts, dtype=np.float64)
         part = MeshPart(f"facecore_{hname}", to_blender(v), np.asarray(tris, dtype=np.int64), mat)
+        if mat == "facecore_eye":
+            _paint_eye(part, v, np.asarray(tris, dtype=np.int64))
         hb = helper_exp.get(hname)
         if hb is not None:
             for j, nm in enumerate(exp_names):
@@ -120,6 +129,50 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
     tail = to_blender(np.asarray(pivot, dtype=np.float64) + [0.0, 0.6 * height, 0.0])
     return AvatarSpec(parts=parts, bone_head=root, bone_tail=tail, fap_keys=fap_keys, arkit_keys=arkit_keys,
                       source=source or f"model {getattr(model, 'version', '?')} + FDT", fap_ranges=fap_ranges)
+
+
+def _paint_head(part: MeshPart, model, mean: np.ndarray) -> None:
+    """Lips and eyebrows as material regions of the head (from the model's MPEG-4 feature points), so
+    renders of the demo head show the features a face detector and landmark predictor look for."""
+    fp = getattr(model, "fp_positions", None)
+    if fp is None:
+        return
+    try:
+        p = dict(zip(["8.1", "8.2", "8.3", "8.4", "4.1", "4.3", "4.5", "4.2", "4.4", "4.6"],
+                     fp(names=["8.1", "8.2", "8.3", "8.4", "4.1", "4.3", "4.5", "4.2", "4.4", "4.6"])))
+    except (KeyError, ValueError):
+        return
+    tris = part.triangles
+    cen = mean[tris].mean(axis=1)  # (T, 3) mm
+    mat = np.zeros(len(tris), dtype=np.int64)
+    # lips: an ellipse through the outer lip corners and mid points, on the front of the face
+    cy = 0.5 * (p["8.1"][1] + p["8.2"][1])
+    a = 0.5 * abs(p["8.3"][0] - p["8.4"][0]) + 1.0
+    b = 0.5 * abs(p["8.1"][1] - p["8.2"][1]) + 1.0
+    lips = (((cen[:, 0] / a) ** 2 + ((cen[:, 1] - cy) / b) ** 2) <= 1.0) & (cen[:, 2] > p["8.3"][2] - 8.0)
+    mat[lips] = 1
+    # brows: a 4 mm band around the polyline 4.1-4.3-4.5 (and its mirror), front half only
+    brows = np.zeros(len(tris), dtype=bool)
+    for chain in (("4.1", "4.3", "4.5"), ("4.2", "4.4", "4.6")):
+        for s0, s1 in zip(chain[:-1], chain[1:]):
+            a0, a1 = p[s0][:2], p[s1][:2]
+            d = a1 - a0
+            t = np.clip(((cen[:, :2] - a0) @ d) / max(float(d @ d), 1e-9), 0.0, 1.0)
+            dist = np.linalg.norm(cen[:, :2] - (a0 + t[:, None] * d), axis=1)
+            brows |= (dist < 4.0) & (cen[:, 2] > 0.0)
+    mat[brows] = 2
+    part.extra_materials = ["facecore_lips", "facecore_brows"]
+    part.face_material = mat
+
+
+def _paint_eye(part: MeshPart, verts: np.ndarray, tris: np.ndarray) -> None:
+    """Iris and pupil on an eyeball helper: triangles within 24 deg / 9 deg of the eye's forward axis (+z)."""
+    c = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+    d = verts[tris].mean(axis=1) - c
+    ang = np.degrees(np.arccos(np.clip(d[:, 2] / np.maximum(np.linalg.norm(d, axis=1), 1e-9), -1, 1)))
+    mat = np.where(ang < 9.0, 2, np.where(ang < 24.0, 1, 0))
+    part.extra_materials = ["facecore_iris", "facecore_pupil"]
+    part.face_material = mat
 
 
 @dataclass
