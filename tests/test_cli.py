@@ -64,3 +64,12 @@ def test_samples_user_errors_have_no_traceback(args, msg):
     r = _run(*args)
     assert r.returncode == 2
     assert msg in r.stderr and "Traceback" not in r.stderr
+
+
+def test_samples_fetch_registry_unreachable(tmp_path):
+    env = dict(os.environ, FACECORE_CACHE=str(tmp_path), PIP_INDEX_URL="http://127.0.0.1:9/simple",
+               PIP_EXTRA_INDEX_URL="http://127.0.0.1:9/simple", PIP_FIND_LINKS="", PIP_RETRIES="0")
+    r = _run("samples", "fetch", "astronaut", env=env)
+    assert r.returncode == 2
+    assert "scikit-image==0.24.0" in r.stderr and "PyPI reachable" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -34,6 +34,17 @@ def test_cap12_every_frame(samples):
     assert clip.closed
 
 
+@pytest.mark.parametrize("name,size,fps,count", [
+    ("cap13", (400, 300), 25.0, 765),
+    ("carphone", (176, 144), 30000 / 1001, 120),
+])
+def test_other_clips_counts(samples, name, size, fps, count):
+    with video.open(samples(name)) as clip:
+        assert clip.size == size and clip.fps == pytest.approx(fps)
+        n = sum(1 for _ in clip)
+    assert n == count == clip.frame_count
+
+
 def test_frames_are_real_and_change(samples):
     with video.open(samples("cap12")) as clip:
         a = clip.read()

@@ -34,6 +34,13 @@ def run(args) -> int:
             print(f"{name:12s} {s.main.filename + extra:34s} {pkg.label:36s} {state:7s} {s.description}")
         return 0
 
+    import logging
+    import sys
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("facecore samples: %(message)s"))
+    samples.log.addHandler(handler)
+    samples.log.setLevel(logging.INFO)
     names = list(samples.SAMPLES) if args.all else args.names
     if not names:
         raise UserError("name at least one sample, or pass --all (see 'facecore samples list')")
