@@ -3,7 +3,7 @@
 The thesis scores reprojection residuals with ``rho(r) = r if r < T else 2 T`` (T = 6), applied to the *squared*
 residual. Pixels are not comparable between a 176x144 and a 1280x720 video, so every residual is first divided by
 a **residual unit** in pixels: the image length of ``unit_mm`` millimetres on the face at the head's depth,
-``unit_px = f * unit_mm / z``. With the default ``unit_mm = 4`` a residual of one unit is 4 mm on the face,
+``unit_px = max(f * unit_mm / z, MIN_UNIT_PX)``. With the default ``unit_mm = 4`` a residual of one unit is 4 mm on the face,
 whatever the resolution or the distance to the camera, and ``T = 6`` makes every correspondence further than
 ``sqrt(6) * 4 = 9.8`` mm from its image match an outlier.
 """
@@ -16,6 +16,9 @@ import numpy as np
 DEFAULT_T = 6.0
 #: Millimetres on the face that make one residual unit.
 DEFAULT_UNIT_MM = 4.0
+#: Floor of the residual unit in pixels: feature localisation does not get better than about a pixel, however
+#: small the face is in the image.
+MIN_UNIT_PX = 2.0
 
 
 def rho(r2: np.ndarray, T: float = DEFAULT_T) -> np.ndarray:
@@ -24,9 +27,9 @@ def rho(r2: np.ndarray, T: float = DEFAULT_T) -> np.ndarray:
     return np.where(r2 < T, r2, 2.0 * T)
 
 
-def unit_px(focal_px: float, depth_mm, unit_mm: float = DEFAULT_UNIT_MM):
-    """Pixel length of ``unit_mm`` mm on the face at ``depth_mm`` (scalar or array, > 0)."""
-    return focal_px * unit_mm / np.maximum(np.asarray(depth_mm, dtype=np.float64), 1e-6)
+def unit_px(focal_px: float, depth_mm, unit_mm: float = DEFAULT_UNIT_MM, min_px: float = MIN_UNIT_PX):
+    """Pixel length of ``unit_mm`` mm on the face at ``depth_mm`` (scalar or array, > 0), at least ``min_px``."""
+    return np.maximum(focal_px * unit_mm / np.maximum(np.asarray(depth_mm, dtype=np.float64), 1e-6), min_px)
 
 
 def normalised_sq(res_px: np.ndarray, unit: float | np.ndarray) -> np.ndarray:

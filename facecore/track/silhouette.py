@@ -26,6 +26,7 @@ class SilhouetteMatches:
     model_uv: np.ndarray  # (N, 2) contour sample positions of the model, px
     normal: np.ndarray  # (N, 2) outward unit normals
     strength: np.ndarray  # (N,) edge strength (grey levels / px)
+    n_samples: int = 0  # contour samples searched (matched or not)
 
 
 def contour_samples(mm: MeshMap, step_px: float = 6.0):
@@ -95,4 +96,5 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     good = strength >= min_strength
     off = tt[j]
     uv = p + nrm * off[:, None]
-    return SilhouetteMatches(SurfacePoints.vertices(vert[good]), uv[good], p[good], nrm[good], strength[good])
+    return SilhouetteMatches(SurfacePoints.vertices(vert[good]), uv[good], p[good], nrm[good], strength[good],
+                             int(len(good)))

@@ -53,7 +53,8 @@ class TrackerConfig:
     focal_px: float | None = None  # overrides fov_deg
     principal_point: tuple[float, float] | None = None
     fit: FitConfig = field(default_factory=lambda: FitConfig(beta_exp=4.0, beta_id=4.0, max_iters=6,
-                                                                pose_iters=4, exp_temporal=2.0))
+                                                                pose_iters=4, exp_temporal=2.0,
+                                                                unit_mm=5.0))
     use_silhouette: bool = True
     use_interest: bool = True
     use_keyframes: bool = True
@@ -69,6 +70,7 @@ class TrackerConfig:
     init_max_expression: float = 0.6  # largest expression coefficient accepted as "near neutral"
     init_patience: int = 30  # frames to wait for a good first frame before accepting any
     reinit_max_yaw_deg: float = 50.0
+    min_match_fraction: float = 0.35  # interest/silhouette match rate below which the confidence is scaled down
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
     low_confidence: float = LOW_CONFIDENCE
     id_frames: int = 15  # good frames after initialisation that refine the identity
@@ -121,19 +123,15 @@ class _HaarDetector:
 
 
 def _default_detector():
+    """The landmark front-end's Haar detector (dlib-convention boxes) when present, else our own Haar mapping."""
     try:
-        from facecore.landmarks import detect as lm_detect  # the landmark front-end's detector, when present
+        from facecore.landmarks.detect import FaceDetector
     except ImportError:
         return _HaarDetector()
+    det = FaceDetector()
 
     def run(gray):
-        res = lm_detect(gray)
-        boxes = []
-        for r in res if res is not None else []:
-            b = getattr(r, "box", r)
-            b = np.asarray(b, float).ravel()
-            boxes.append(b[:4])
-        return boxes
+        return [np.asarray(getattr(d, "box", d), float).ravel()[:4] for d in det.detect(gray)]
 
     return run
 
@@ -324,10 +322,13 @@ class Tracker:
         R, T = self.R, self.T
         parts = []
         debug = {}
+        attempted = matched = 0
         # 1. interest points: previous frame + key-frames
         t = _time.perf_counter()
         if cfg.use_interest and len(self.prev_pts):
             p1, ok = track(self.prev_gray, gray, self.prev_pts)
+            attempted += len(ok)
+            matched += int(ok.sum())
             if ok.any():
                 parts.append(Correspondences.make(self.prev_surf.subset(np.flatnonzero(ok)), p1[ok], KIND_INTEREST,
                                                   cfg.weight_interest))
@@ -338,6 +339,8 @@ class Tracker:
                     if good.sum() < 4:
                         continue
                     q, ok2 = track(kf.gray, gray, kf.pts[good], init=init[good].astype(np.float32))
+                    attempted += len(ok2)
+                    matched += int(ok2.sum())
                     if ok2.any():
                         sel = np.flatnonzero(good)[ok2]
                         parts.append(Correspondences.make(kf.points.subset(sel), q[ok2], KIND_INTEREST,
@@ -386,6 +389,8 @@ class Tracker:
             mm = render(V, self.model.triangles, R0, T0, self.camera, scale=cfg.meshmap_scale)
             sm = match_silhouette(gray, mm, self.model, step_px=cfg.silhouette_step_px,
                                   search_px=2.0 * self._unit(T0))
+            attempted += sm.n_samples
+            matched += len(sm.uv)
             if len(sm.uv):
                 sil = Correspondences.make(sm.points, sm.uv, KIND_SILHOUETTE, cfg.weight_silhouette)
                 if cfg.debug:
@@ -405,6 +410,14 @@ class Tracker:
             return self._lost(index, time, timings)
         timings["fit"] = _time.perf_counter() - t
         conf = res.confidence
+        # image support: semantic points alone always agree with the model they were seeded from (even on a
+        # black frame), so the confidence is scaled down when most interest/silhouette matches fail
+        if attempted >= 10:
+            conf *= min(1.0, (matched / attempted) / cfg.min_match_fraction)
+        x0, y0 = np.clip(np.floor(lm.min(0)).astype(int), 0, [self.camera.width - 1, self.camera.height - 1])
+        x1, y1 = np.clip(np.ceil(lm.max(0)).astype(int) + 1, 1, [self.camera.width, self.camera.height])
+        if x1 - x0 < 2 or y1 - y0 < 2 or float(gray[y0:y1, x0:x1].std()) < 4.0:
+            conf = 0.0  # no face texture under the landmarks (a blank or black picture)
         if res.R[2, 2] > 0.3 or rotation_angle_deg(res.R, R) > 60:
             conf = 0.0  # a flip is never a valid track
         counts = res.kept_counts(corr.kind)

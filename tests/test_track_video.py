@@ -1,0 +1,143 @@
+"""The tracker on real sample video (carphone) and on edited clips (black-out, cut, face leaving the frame)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from facecore import samples, video
+from facecore.track.trackfile import STATUS_CODES, Track
+from facecore.track.tracker import FrameResult, Tracker, TrackerError
+
+pytestmark = pytest.mark.slow
+
+
+def _frames(name, n=None):
+    with video.open(samples.fetch(name)) as clip:
+        return [f.image for _, f in zip(range(n or 10 ** 9), clip)], clip.fps
+
+
+def _nme(a, b):
+    """Mean point error normalised by the outer-eye-corner distance of ``b`` (inter-ocular NME)."""
+    iod = np.linalg.norm(b[36] - b[45])
+    return float(np.linalg.norm(a - b, axis=1).mean() / iod)
+
+
+@pytest.fixture(scope="module")
+def carphone_track():
+    imgs, fps = _frames("carphone")
+    h, w = imgs[0].shape[:2]
+    tr = Tracker(w, h)
+    res = [tr.process(im, index=i, time=i / fps) for i, im in enumerate(imgs)]
+    return imgs, res, tr
+
+
+def test_carphone_confidence_landmarks_and_jitter(carphone_track):
+    from facecore.landmarks import ShapePredictor
+    from facecore.landmarks.detect import FaceDetector
+
+    imgs, res, tr = carphone_track
+    conf = np.array([r.confidence for r in res])
+    good = conf >= 0.35
+    print(f"carphone: confidence >= 0.35 on {100 * good.mean():.1f} % of {len(res)} frames")
+    assert good.mean() >= 0.95
+    # per-frame detection baseline: Haar box + ERT from the box on every frame
+    det, sp = FaceDetector(), ShapePredictor.load()
+    base = []
+    for im in imgs:
+        d = det.detect(im)
+        if d:
+            b = max(d, key=lambda x: x.width).box
+            base.append(sp.predict(im, b, mode="subpixel"))
+        else:
+            base.append(None)
+    both = [i for i, r in enumerate(res) if base[i] is not None and r.status in ("ok", "reinit")]
+    print(f"carphone: per-frame detection found the face on {sum(b is not None for b in base)} of {len(res)} frames")
+    assert len(both) >= 30
+    nme = np.array([_nme(res[i].landmarks, base[i]) for i in both])
+
+    def jitter(seq, idx):
+        d = [np.linalg.norm(seq[i + 1] - seq[i], axis=1).mean() / np.linalg.norm(base[i][36] - base[i][45])
+             for i in idx if i + 1 in set(idx)]
+        return float(np.median(d))
+
+    j_track = jitter({i: res[i].landmarks for i in both}, both)
+    j_det = jitter({i: base[i] for i in both}, both)
+    print(f"carphone: NME median {100 * np.median(nme):.2f} %; jitter tracker {100 * j_track:.2f} % vs "
+          f"per-frame detection {100 * j_det:.2f} % of the inter-ocular distance")
+    # 3 % of the face size; the inter-ocular (outer corners) distance is about a third of the face height,
+    # so 3 % of the face size is about 9 % inter-ocular
+    assert np.median(nme) < 0.09
+    assert j_track < j_det
+
+
+def test_results_are_complete(carphone_track):
+    _, res, tr = carphone_track
+    r = next(r for r in res if r.status == "ok")
+    assert isinstance(r, FrameResult)
+    assert r.quaternion.shape == (4,) and abs(np.linalg.norm(r.quaternion) - 1) < 1e-9
+    assert r.expression.shape == (tr.model.k_exp,) and r.identity.shape == (tr.model.k_id,)
+    assert r.landmarks.shape == (68, 2) and np.isfinite(r.landmarks).all()
+    assert r.n_semantic > 30 and r.n_interest > 10 and r.n_silhouette > 5
+    assert r.focal_px == tr.camera.focal_px and tr.camera.focal_source == "fov"
+    assert 200 < r.translation[2] < 2000  # a face in a car, a few decimetres from the camera
+
+
+def test_edited_clip_blackout_cut_and_exit():
+    """carphone 0-39, 12 black frames, carphone 40-69, a cut to cap13 (resized), then the face shifted out of the
+    picture: the bad frames are flagged, tracking recovers, nothing raises."""
+    a, fps = _frames("carphone", 70)
+    b, _ = _frames("cap13", 40)
+    h, w = a[0].shape[:2]
+    b = [cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in b]
+    black = [np.zeros_like(a[0]) for _ in range(12)]
+    shifted = []
+    for k in range(1, 16):  # slide the last frame to the right until the face is gone
+        M = np.float32([[1, 0, k * w / 12.0], [0, 1, 0]])
+        shifted.append(cv2.warpAffine(a[69], M, (w, h)))
+    clip = a[:40] + black + a[40:70] + b + shifted
+    tr = Tracker(w, h)
+    res = [tr.process(im, index=i) for i, im in enumerate(clip)]
+    st = [r.status for r in res]
+    good = lambda r: r.status in ("ok", "reinit") and r.confidence >= 0.35
+    # black frames: no pose
+    assert all(s in ("lost", "low_confidence") for s in st[42:52])
+    assert all(not np.isfinite(r.quaternion).all() for r in res[44:52])
+    # recovery within a few frames after the black-out
+    assert any(good(r) for r in res[52:60])
+    # after the cut to another shot the tracker re-initialises on the new face (or flags the cut)
+    cut = 82
+    assert any(s in ("reinit", "low_confidence", "lost") for s in st[cut:cut + 10])
+    assert any(good(r) for r in res[cut + 5:cut + 40])
+    # the face leaving the frame ends as lost
+    assert st[-1] == "lost"
+
+
+def test_bad_input_names_the_frame():
+    tr = Tracker(64, 48, predictor=object(), detector=lambda g: [])
+    with pytest.raises(TrackerError, match="frame 7"):
+        tr.process(np.zeros((10, 10, 3), np.uint8), index=7)
+    with pytest.raises(TrackerError, match="frame 3"):
+        tr.process(np.zeros((48, 64), np.float32), index=3)
+    r = tr.process(np.zeros((48, 64, 3), np.uint8), index=0)
+    assert r.status == "lost" and np.isnan(r.quaternion).all()
+
+
+def test_cli_writes_track_and_json(tmp_path):
+    from facecore.cli import main
+
+    out, js = tmp_path / "t.npz", tmp_path / "t.json"
+    rc = main(["track", str(samples.fetch("carphone")), "-o", str(out), "--json", str(js), "--start", "5",
+               "--end", "25", "--quiet"])
+    assert rc == 0
+    t = Track.load(out)
+    assert t.n_frames == 20 and t.frame[0] == 5 and t.frame[-1] == 24
+    assert t.identity.shape[0] > 0 and t.expression.shape[1] == len(t.expression_names)
+    assert t.meta["camera"]["focal_source"] == "fov"
+    d = json.loads(js.read_text())
+    assert len(d["frames"]) == 20 and set(d["frames"][0]) >= {"frame", "time", "status", "confidence",
+                                                              "rotation_deg", "quaternion", "translation",
+                                                              "expression", "landmarks"}
+    assert (t.status == STATUS_CODES["ok"]).sum() + (t.status == STATUS_CODES["reinit"]).sum() > 10
+    assert main(["track", str(tmp_path / "missing.mp4"), "-o", str(out)]) == 2
