@@ -1,0 +1,241 @@
+"""``facecore demo --out DIR``: the whole pipeline on the embedded default clip.
+
+video (``facecore/data/demo/performer.mp4``, rendered by the project from the CC0 head, with ground
+truth) -> ``facecore track`` -> FAPs (``facecore.fap.estimate``) -> the demo avatar animated
+(``facecore avatar`` + retarget) -> ``DIR/demo.blend`` and side-by-side pictures ``DIR/side_by_side*.png``
+(video frame with the tracked landmarks | the avatar rendered headless with Workbench) for a few frames,
+plus ``DIR/demo.json``: what was produced, what is missing, and (for the default clip) the tracking
+error against the clip's ground truth. Works offline: every input is in the repository.
+
+Each stage that is not available in this build is reported as missing and the longest path that
+exists is run; a stage replaced by a stand-in says so (``--use-truth`` uses the clip's ground-truth
+motion instead of tracking, to exercise the Blender side alone).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HELP = "run the whole pipeline on the embedded default clip (-> .blend + side-by-side pictures)"
+DEFAULT_CLIP = Path(__file__).resolve().parent.parent / "data" / "demo" / "performer.mp4"
+
+
+def add_arguments(p):
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--video", help="another video instead of the embedded default clip")
+    p.add_argument("--pictures", type=int, default=4, help="number of side-by-side frames (default 4)")
+    p.add_argument("--mapping", default="auto", help="auto (fap when FAPs exist, else arkit), fap, arkit or FILE.json")
+    p.add_argument("--use-truth", action="store_true",
+                   help="skip tracking: use the default clip's ground-truth motion (clearly labelled)")
+    p.add_argument("--retrack", action="store_true", help="ignore a cached DIR/track.npz")
+
+
+def _truth_track(video: Path, truth: dict):
+    """A Track holding the clip's ground truth (head rotation, ARKit weights; no landmarks)."""
+    import numpy as np
+
+    from facecore import model as hm
+    from facecore.retarget import rotation as rot
+    from facecore.track.trackfile import Track
+
+    m = hm.load()
+    rd = np.asarray(truth["rotation_deg"], dtype=np.float64)
+    n = len(rd)
+    q = rot.matrix_to_quat(rot.R0_FRONTAL @ rot.euler_to_head_rotation(*np.radians(rd).T))
+    names = list(m.exp_names)
+    expr = np.zeros((n, len(names)), np.float32)
+    for k, v in truth["arkit"].items():
+        expr[:, names.index(k)] = v
+    w, h = truth["size"]
+    return Track(video=str(video), fps=float(truth["fps"]), width=int(w), height=int(h),
+                 focal_px=float(truth["focal_px"]), frame=np.arange(n), time=np.arange(n) / truth["fps"],
+                 status=np.zeros(n, np.int8), confidence=np.ones(n, np.float32), quaternion=q, rotation_deg=rd,
+                 translation=np.tile([0.0, 0.0, 1000.0 * truth["camera_distance_m"]], (n, 1)), expression=expr,
+                 identity=np.zeros(m.n_id, np.float32), landmarks=np.full((n, 68, 2), np.nan, np.float32),
+                 expression_names=names, meta={"ground_truth": True})
+
+
+def _track(video: Path, out: Path, focal, ledger) -> bool:
+    try:
+        import facecore.cli.track  # noqa: F401
+    except ImportError:
+        ledger["missing"].append("tracking: 'facecore track' is not in this build")
+        return False
+    cmd = [sys.executable, "-m", "facecore", "track", str(video), "-o", str(out)]
+    if focal:
+        cmd += ["--focal", f"{focal:.3f}"]
+    print(f"demo: tracking {video.name} (facecore track) ...", flush=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        tail = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        ledger["missing"].append(f"tracking failed: {tail}")
+        return False
+    ledger["produced"].append(f"track: {out} ({time.perf_counter() - t0:.1f} s)")
+    return True
+
+
+def _accuracy(track, truth) -> dict:
+    import numpy as np
+
+    rd = np.asarray(truth["rotation_deg"], dtype=np.float64)
+    n = min(len(rd), track.n_frames)
+    ok = track.usable()[:n]
+    err = np.abs(np.asarray(track.rotation_deg[:n]) - rd[:n])[ok]
+    out = {"frames_tracked": int(ok.sum()), "frames": int(n)}
+    if ok.any():
+        out["head_rotation_mae_deg"] = {k: round(float(v), 3) for k, v in zip(("pitch", "yaw", "roll"), err.mean(0))}
+        out["head_rotation_max_deg"] = round(float(err.max()), 3)
+        names = list(track.expression_names)
+        for k in ("jawOpen", "eyeBlinkLeft"):
+            if k in names and k in truth["arkit"]:
+                a = np.asarray(track.expression[:n, names.index(k)], dtype=np.float64)[ok]
+                b = np.asarray(truth["arkit"][k], dtype=np.float64)[:n][ok]
+                if a.std() > 1e-9 and b.std() > 1e-9:
+                    out[f"{k}_correlation"] = round(float(np.corrcoef(a, b)[0, 1]), 3)
+    return out
+
+
+def _side_by_side(bpy, video: Path, track, out_dir: Path, n_pictures: int, ledger) -> list[str]:
+    import cv2
+    import numpy as np
+
+    from facecore import video as fv
+    from facecore_blender import render
+
+    scene = bpy.context.scene
+    w, h = int(track.width), int(track.height)
+    render.setup(scene, w, h)
+    meshes = [o for o in scene.objects if o.type == "MESH"]
+    render.frame_camera(scene, meshes, margin=1.3)
+    usable = np.flatnonzero(track.usable()) if track.n_frames else np.array([], int)
+    if not len(usable):
+        ledger["missing"].append("side-by-side pictures: no tracked frame")
+        return []
+    picks = usable[np.linspace(0, len(usable) - 1, max(1, n_pictures)).round().astype(int)]
+    tmp = out_dir / "_render"
+    rows = []
+    with fv.open(video) as v:
+        for i in picks:
+            fidx = int(track.frame[i])
+            v.seek(fidx)
+            img = v.read().image.copy()
+            lm = track.landmarks[i]
+            if np.isfinite(lm).all():
+                for x, y in lm:
+                    cv2.circle(img, (int(round(x)), int(round(y))), 1, (60, 255, 60), -1, cv2.LINE_AA)
+            scene_frame = 1 + fidx - int(track.frame[0])
+            rp = render.render_frames(scene, [scene_frame], tmp, prefix="avatar")[0]
+            av = cv2.imread(str(rp))
+            av = cv2.resize(av, (int(round(av.shape[1] * h / av.shape[0])), h))
+            pair = np.hstack([img, av])
+            cv2.putText(pair, f"frame {fidx}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(pair, "video | avatar", (6, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (230, 230, 230), 1, cv2.LINE_AA)
+            path = out_dir / f"side_by_side_{fidx:04d}.png"
+            cv2.imwrite(str(path), pair)
+            rows.append(pair)
+            rp.unlink(missing_ok=True)
+    try:
+        tmp.rmdir()
+    except OSError:
+        pass
+    grid = out_dir / "side_by_side.png"
+    cv2.imwrite(str(grid), np.vstack(rows))
+    return [str(grid)] + [str(out_dir / f"side_by_side_{int(track.frame[i]):04d}.png") for i in picks]
+
+
+def run(args) -> int:
+    from facecore.cli import UserError
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    video = Path(args.video) if args.video else DEFAULT_CLIP
+    if not video.is_file():
+        raise UserError(f"{video}: no such video")
+    truth = None
+    truth_path = video.with_suffix(".json")
+    if video == DEFAULT_CLIP and truth_path.is_file():
+        truth = json.loads(truth_path.read_text())
+    if args.use_truth and truth is None:
+        raise UserError("--use-truth needs the default clip (it has ground truth)")
+    ledger = {"video": str(video), "produced": [], "missing": [], "stand_ins": []}
+    t_all = time.perf_counter()
+
+    from facecore.track.trackfile import Track, TrackFileError
+
+    track_path = out_dir / "track.npz"
+    have = False
+    if args.use_truth:
+        _truth_track(video, truth).save(track_path)
+        ledger["stand_ins"].append("tracking replaced by the clip's ground-truth motion (--use-truth)")
+        have = True
+    elif (track_path.is_file() and not args.retrack and track_path.stat().st_mtime >= video.stat().st_mtime):
+        try:
+            if not Track.load(track_path).meta.get("ground_truth"):
+                have = True
+                ledger["produced"].append(f"track: {track_path} (cached)")
+        except TrackFileError:
+            pass
+    if not have:
+        have = _track(video, track_path, truth["focal_px"] if truth else None, ledger)
+        if not have and truth is not None:
+            _truth_track(video, truth).save(track_path)
+            ledger["stand_ins"].append("tracking unavailable: the clip's ground-truth motion stands in for the track")
+            have = True
+    if not have:
+        raise UserError("; ".join(ledger["missing"]))
+    track = Track.load(track_path)
+    if truth is not None and not track.meta.get("ground_truth"):
+        ledger["accuracy_vs_ground_truth"] = _accuracy(track, truth)
+
+    # FAPs
+    from facecore.fap import fapfile
+    from facecore.retarget import inputs
+
+    info = inputs.load(track_path)
+    for note in info.notes:
+        ledger["missing"].append(note)
+    has_faps = bool(info.clip.mask[:, [k for k in range(68) if k not in (47, 48, 49)]].any())
+    if has_faps:
+        fap_path = fapfile.write_fap(info.clip, out_dir / "clip.fap")
+        ledger["produced"].append(f"FAPs: {fap_path} ({info.clip.n_frames} frames)")
+
+    # avatar + retarget
+    from facecore_blender import pipeline  # imports bpy
+    import bpy
+
+    av = pipeline.build_avatar_file(out_dir / "avatar.blend")
+    ledger["produced"].append(f"avatar: {av['out']} ({av['shape_keys']} shape keys; {av['source']})")
+    if "no FAP-named keys" in av["source"]:
+        ledger["missing"].append("FAP-named shape keys (no FDT)")
+    mapping = args.mapping
+    if mapping == "auto":
+        mapping = "fap" if has_faps and "no FAP-named keys" not in av["source"] else "arkit"
+    rep = pipeline.retarget_file(track_path, out_dir / "avatar.blend", out_dir / "demo.blend", mapping=mapping)
+    a = rep["apply"]
+    ledger["produced"].append(f"animated avatar: {rep['outputs']['blend']} (mapping {mapping}, action "
+                              f"'{a['action']}', {a['n_frames']} frames, {len(a['keys'])} shape-key channels, "
+                              f"head: {a['head']})")
+    ledger["retarget_warnings"] = rep["warnings"]
+
+    pics = _side_by_side(bpy, video, track, out_dir, args.pictures, ledger)
+    if pics:
+        ledger["produced"].append(f"side-by-side: {pics[0]} (+{len(pics) - 1} single frames)")
+    ledger["seconds"] = round(time.perf_counter() - t_all, 1)
+    (out_dir / "demo.json").write_text(json.dumps(ledger, indent=2) + "\n")
+
+    print("\nfacecore demo: produced")
+    for p in ledger["produced"]:
+        print(f"  + {p}")
+    for s in ledger["stand_ins"]:
+        print(f"  ~ STAND-IN: {s}")
+    for m in ledger["missing"]:
+        print(f"  - MISSING: {m}")
+    if "accuracy_vs_ground_truth" in ledger:
+        print(f"  tracking vs ground truth: {json.dumps(ledger['accuracy_vs_ground_truth'])}")
+    print(f"  summary: {out_dir / 'demo.json'} ({ledger['seconds']} s)")
+    return 0
