@@ -86,4 +86,3 @@ def unregister_extra():
     _cache.clear()
 
 
-CLASSES = []

@@ -1,0 +1,110 @@
+"""The installed extension zip (not the repository's add-on folder) in a fresh headless Blender:
+its panels draw with a stub layout and its operators run on the demo avatar, with facecore coming
+from the bundled wheel. (Install/enable/uninstall mechanics are covered by test_addon_install.py.)"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+
+_PROBE = r"""
+import json, os, sys
+sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in type(f).__module__.lower()]
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != REPO]
+import bpy
+out = {"install": sorted(bpy.ops.extensions.package_install_files(
+    filepath=sys.argv[1], repo="user_default", enable_on_install=True))}
+site = os.path.join(os.environ["BLENDER_USER_RESOURCES"], "extensions", ".local", "lib",
+                    f"python{sys.version_info[0]}.{sys.version_info[1]}", "site-packages")
+sys.path.insert(0, site)
+pkg = sys.modules["bl_ext.user_default.facecore"]
+panels = sys.modules["bl_ext.user_default.facecore.panels"]
+
+class Stub:
+    def __init__(self, log): self.log = log
+    def column(self, *a, **k): return Stub(self.log)
+    row = box = split = column
+    def prop(self, data, name, **k):
+        assert name in data.bl_rna.properties, name
+        self.log.append(["prop", name])
+    def prop_search(self, data, name, *a, **k): self.log.append(["prop_search", name])
+    def operator(self, idname, **k): self.log.append(["operator", idname])
+    def label(self, **k): self.log.append(["label", k.get("text", "")])
+
+draws = {}
+for cls in (panels.FACECORE_PT_view3d, panels.FACECORE_PT_clip):
+    class Fake: layout = Stub([])
+    cls.draw(Fake, bpy.context)
+    draws[cls.bl_space_type] = Fake.layout.log
+out["draws"] = draws
+
+out["avatar"] = sorted(bpy.ops.facecore.create_demo_avatar())
+st = bpy.context.scene.facecore
+out["n_keys"] = len(st.mesh.data.shape_keys.key_blocks)
+import numpy as np, facecore
+from facecore.retarget import rotation as rot
+from facecore.track.trackfile import Track
+out["facecore_file"] = facecore.__file__
+n = 20
+eul = np.column_stack([np.zeros(n), np.linspace(-20, 20, n), np.zeros(n)])
+q = rot.matrix_to_quat(rot.R0_FRONTAL @ rot.euler_to_head_rotation(*np.radians(eul).T))
+Track(video="v.mp4", fps=25.0, width=320, height=240, focal_px=400.0, frame=np.arange(n),
+      time=np.arange(n) / 25, status=np.zeros(n, np.int8), confidence=np.ones(n, np.float32), quaternion=q,
+      rotation_deg=eul, translation=np.tile([0, 0, 500.0], (n, 1)),
+      expression=np.linspace(0, 1, n)[:, None].astype(np.float32), identity=np.zeros(1, np.float32),
+      landmarks=np.zeros((n, 68, 2), np.float32), expression_names=["jawOpen"]).save("t.npz")
+st.track_path = os.path.abspath("t.npz")
+st.mapping = "arkit"
+out["apply"] = sorted(bpy.ops.facecore.apply())
+bpy.context.scene.frame_set(20)
+out["jaw"] = st.mesh.data.shape_keys.key_blocks["jawOpen"].value
+rig = st.armature
+pb = rig.pose.bones[st.bone]
+W = (rig.matrix_world @ pb.matrix).to_3x3() @ (rig.matrix_world @ pb.bone.matrix_local).to_3x3().inverted()
+out["world_rot_err"] = float(np.abs(np.array(W) - rot.head_to_blender(rot.euler_to_head_rotation(
+    *np.radians(eul[-1:]).T)[0])).max())
+print("PROBE-JSON " + json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def addon_zip(tmp_path_factory) -> Path:
+    sys.path.insert(0, str(REPO))
+    try:
+        import build_addon
+    finally:
+        sys.path.remove(str(REPO))
+    return build_addon.build(tmp_path_factory.mktemp("dist"))
+
+
+def test_installed_extension_panels_and_operators(addon_zip, tmp_path):
+    bur = tmp_path / "blender-user"
+    bur.mkdir()
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur))
+    env.pop("PYTHONPATH", None)
+    script = tmp_path / "probe.py"
+    script.write_text(f"REPO = {str(REPO)!r}\n" + _PROBE)
+    res = subprocess.run([sys.executable, str(script), str(addon_zip)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("PROBE-JSON ")), None)
+    assert res.returncode == 0 and line, f"probe failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    r = json.loads(line[len("PROBE-JSON "):])
+    assert r["install"] == ["FINISHED"]
+    for space in ("VIEW_3D", "CLIP_EDITOR"):
+        ops = [x[1] for x in r["draws"][space] if x[0] == "operator"]
+        assert ops == ["facecore.track", "facecore.apply", "facecore.create_demo_avatar"], space
+        assert {"clip", "mapping", "smoothing", "gain"} <= {x[1] for x in r["draws"][space] if x[0] == "prop"}
+    assert r["avatar"] == ["FINISHED"] and r["n_keys"] > 50
+    assert Path(r["facecore_file"]).is_relative_to(bur)  # the operators ran the bundled wheel
+    assert r["apply"] == ["FINISHED"]
+    assert r["jaw"] == pytest.approx(1.0, abs=1e-5)
+    assert r["world_rot_err"] < 1e-4
