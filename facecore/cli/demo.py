@@ -32,9 +32,10 @@ def add_arguments(p):
     p.add_argument("--use-truth", action="store_true",
                    help="skip tracking: use the default clip's ground-truth motion (clearly labelled)")
     p.add_argument("--retrack", action="store_true", help="ignore a cached DIR/track.npz")
+    p.add_argument("--frames", type=int, metavar="N", help="only the first N frames of the video")
 
 
-def _truth_track(video: Path, truth: dict):
+def _truth_track(video: Path, truth: dict, frames=None):
     """A Track holding the clip's ground truth (head rotation, ARKit weights; no landmarks)."""
     import numpy as np
 
@@ -43,13 +44,13 @@ def _truth_track(video: Path, truth: dict):
     from facecore.track.trackfile import Track
 
     m = hm.load()
-    rd = np.asarray(truth["rotation_deg"], dtype=np.float64)
+    rd = np.asarray(truth["rotation_deg"], dtype=np.float64)[:frames]
     n = len(rd)
     q = rot.matrix_to_quat(rot.R0_FRONTAL @ rot.euler_to_head_rotation(*np.radians(rd).T))
     names = list(m.exp_names)
     expr = np.zeros((n, len(names)), np.float32)
     for k, v in truth["arkit"].items():
-        expr[:, names.index(k)] = v
+        expr[:, names.index(k)] = np.asarray(v)[:n]
     w, h = truth["size"]
     return Track(video=str(video), fps=float(truth["fps"]), width=int(w), height=int(h),
                  focal_px=float(truth["focal_px"]), frame=np.arange(n), time=np.arange(n) / truth["fps"],
@@ -59,7 +60,7 @@ def _truth_track(video: Path, truth: dict):
                  expression_names=names, meta={"ground_truth": True})
 
 
-def _track(video: Path, out: Path, focal, ledger) -> bool:
+def _track(video: Path, out: Path, focal, ledger, frames=None) -> bool:
     try:
         import facecore.cli.track  # noqa: F401
     except ImportError:
@@ -68,6 +69,8 @@ def _track(video: Path, out: Path, focal, ledger) -> bool:
     cmd = [sys.executable, "-m", "facecore", "track", str(video), "-o", str(out)]
     if focal:
         cmd += ["--focal", f"{focal:.3f}"]
+    if frames:
+        cmd += ["--end", str(int(frames))]
     print(f"demo: tracking {video.name} (facecore track) ...", flush=True)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
@@ -170,20 +173,21 @@ def run(args) -> int:
     track_path = out_dir / "track.npz"
     have = False
     if args.use_truth:
-        _truth_track(video, truth).save(track_path)
+        _truth_track(video, truth, args.frames).save(track_path)
         ledger["stand_ins"].append("tracking replaced by the clip's ground-truth motion (--use-truth)")
         have = True
     elif (track_path.is_file() and not args.retrack and track_path.stat().st_mtime >= video.stat().st_mtime):
         try:
-            if not Track.load(track_path).meta.get("ground_truth"):
+            cached = Track.load(track_path)
+            if not cached.meta.get("ground_truth") and (args.frames is None or cached.n_frames == args.frames):
                 have = True
                 ledger["produced"].append(f"track: {track_path} (cached)")
         except TrackFileError:
             pass
     if not have:
-        have = _track(video, track_path, truth["focal_px"] if truth else None, ledger)
+        have = _track(video, track_path, truth["focal_px"] if truth else None, ledger, args.frames)
         if not have and truth is not None:
-            _truth_track(video, truth).save(track_path)
+            _truth_track(video, truth, args.frames).save(track_path)
             ledger["stand_ins"].append("tracking unavailable: the clip's ground-truth motion stands in for the track")
             have = True
     if not have:
