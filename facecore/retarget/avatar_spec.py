@@ -114,6 +114,15 @@ def build_spec(model, fdt, source: str = "") -> AvatarSpec:
         part = MeshPart(f"facecore_{hname}", to_blender(v), np.asarray(tris, dtype=np.int64), mat)
         if mat == "facecore_eye":
             _paint_eye(part, v, np.asarray(tris, dtype=np.int64))
+        fb = (getattr(fdt, "helper_basis", {}) or {}).get(hname) if fdt is not None else None
+        if fb is not None and len(fb) == len(ids):
+            for i, k in enumerate(ids):  # FAP keys of the helper (teeth follow open_jaw, lids' lashes ...)
+                lo, hi = ranges[i]
+                if hi > 0 and np.abs(fb[i]).max() > 1e-9:
+                    name = fap_name(k)
+                    part.shape_keys[name] = to_blender(v + hi * np.asarray(fb[i], dtype=np.float64))
+                    if lo < 0:
+                        part.slider_min[name] = max(-10.0, float(lo / hi))
         hb = helper_exp.get(hname)
         if hb is not None:
             for j, nm in enumerate(exp_names):
