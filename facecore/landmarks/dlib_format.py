@@ -46,6 +46,7 @@ __all__ = [
     "load_model",
     "token_starts",
     "file_sha256",
+    "serialize_model",
 ]
 
 CACHE_FORMAT = 2  # bump when the .npz layout changes
@@ -177,9 +178,9 @@ class ShapeModel:
 def token_starts(buf, block: int = 16384, group: int = 1024, _force_sequential=False) -> np.ndarray:
     """Byte offsets of every token of a dlib stream ``buf`` (bytes or uint8 array).
 
-    Returns an int64 array of increasing offsets; the first is 0. A token's length is
-    ``1 + (control & 0x0F)``; the last offset may be the end of the buffer or, for a truncated
-    stream, a token whose payload runs past the end (the caller checks). The chain is followed by
+    Returns an int64 array of increasing offsets (all inside the buffer); the first is 0. A token's
+    length is ``1 + (control & 0x0F)``; in a truncated stream the last token's payload runs past the
+    end (the caller checks). The chain is followed by
     vectorised walkers (see the module docstring); the result equals a byte-by-byte walk.
     """
     b = np.frombuffer(buf, dtype=np.uint8) if not isinstance(buf, np.ndarray) else buf
@@ -190,10 +191,7 @@ def token_starts(buf, block: int = 16384, group: int = 1024, _force_sequential=F
     np.bitwise_and(b, 0x0F, out=L[:N])
     L[:N] += 1
     if _force_sequential or N < 4 * block:
-        chain = _seq_chain(L, 0, N)
-        if chain[-1] == N:
-            chain.pop()
-        return np.asarray(chain, dtype=np.int64)
+        return np.asarray(_seq_chain(L, 0, N)[:-1], dtype=np.int64)
 
     pdt = np.int32 if N < 2**31 - 64 else np.int64
     margin = 512
@@ -239,10 +237,7 @@ def token_starts(buf, block: int = 16384, group: int = 1024, _force_sequential=F
             inside, true_pos = seg
             out.append(inside)
         gstart = gend
-    res = np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
-    if true_pos != N:
-        res = np.append(res, true_pos)  # a token running past the end (truncated stream)
-    return res
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
 def _merge_walkers(P: np.ndarray, st: np.ndarray, true_pos: int, gend: int, q: int = 96):
@@ -641,3 +636,82 @@ def load_model(path, cache: bool = True) -> ShapeModel:
     except OSError:
         pass  # a read-only cache only costs time
     return model
+
+
+# --------------------------------------------------------------------------------------------
+# Writer (dlib's serialisation; for exporting models and for tests with synthetic models)
+
+
+def _enc_int(v: int, out: bytearray) -> None:
+    v = int(v)
+    neg = v < 0
+    a = -v if neg else v
+    n = max(1, (a.bit_length() + 7) // 8)
+    if n > 8:
+        raise ValueError(f"integer {v} does not fit dlib's 8-byte format")
+    out.append(n | (0x80 if neg else 0))
+    out += a.to_bytes(n, "little")
+
+
+def _enc_float(v, out: bytearray) -> None:
+    import math
+
+    v = float(np.float32(v))
+    if math.isnan(v) or math.isinf(v):
+        raise ValueError("cannot serialise non-finite floats")
+    m, e = math.frexp(v)
+    mant = int(m * (1 << 24))
+    exp = e - 24
+    for _ in range(8):
+        if mant & 0xFF:
+            break
+        mant >>= 8
+        exp += 8
+    _enc_int(mant, out)
+    _enc_int(exp, out)
+
+
+def serialize_model(model: ShapeModel) -> bytes:
+    """dlib's byte serialisation of ``model`` (what ``dlib.serialize(shape_predictor)`` writes).
+
+    Pure Python: fine for small models; the 100 MB 68-point model takes tens of seconds."""
+    out = bytearray()
+    _enc_int(1, out)
+    init = np.asarray(model.initial_shape, dtype=np.float32).reshape(-1)
+    _enc_int(-init.size, out)
+    _enc_int(-1, out)
+    for v in init.tolist():
+        _enc_float(v, out)
+    C = model.num_cascades
+    _enc_int(C, out)
+    for c in range(C):
+        si, st, lv = model.split_idx[c], model.split_thresh[c], model.leaf_values[c]
+        T, S = st.shape
+        _enc_int(T, out)
+        for t in range(T):
+            _enc_int(S, out)
+            for j in range(S):
+                _enc_int(int(si[t, j, 0]), out)
+                _enc_int(int(si[t, j, 1]), out)
+                _enc_float(st[t, j], out)
+            _enc_int(S + 1, out)
+            for leaf in range(S + 1):
+                vals = lv[t, leaf].reshape(-1)
+                _enc_int(-vals.size, out)
+                _enc_int(-1, out)
+                for v in vals.tolist():
+                    _enc_float(v, out)
+    _enc_int(C, out)
+    for c in range(C):
+        a = model.anchor_idx[c]
+        _enc_int(a.size, out)
+        for v in a.tolist():
+            _enc_int(v, out)
+    _enc_int(C, out)
+    for c in range(C):
+        d = model.deltas[c]
+        _enc_int(d.shape[0], out)
+        for x, y in d.tolist():
+            _enc_float(x, out)
+            _enc_float(y, out)
+    return bytes(out)
