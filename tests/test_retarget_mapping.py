@@ -175,6 +175,10 @@ def test_name_matching_variants():
                                  ["eyeBlink_L", "JawOpen", "Open_Jaw", "Basis"])
     assert found == {"eyeBlinkLeft": "eyeBlink_L", "jawOpen": "JawOpen", "open_jaw": "Open_Jaw"}
     assert missing == ["cheekPuff"]
+    found, missing = match_names(["eyeBlinkLeft", "mouthSmileRight", "jawOpen"],
+                                 ["head:eyeBlinkLeft", "blendShape1.mouthSmile_R", "Basis"])
+    assert found == {"eyeBlinkLeft": "head:eyeBlinkLeft", "mouthSmileRight": "blendShape1.mouthSmile_R"}
+    assert missing == ["jawOpen"]
 
 
 def test_quaternion_helpers_roundtrip():

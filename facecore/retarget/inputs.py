@@ -122,6 +122,14 @@ def load(path, track_video=None) -> InputInfo:
             raise InputError(str(exc) if str(p) in str(exc) else f"{p}: {exc}") from exc
         if clip.n_frames == 0:
             raise InputError(f"{p}: the clip has no frames")
+        if clip.arkit is None:
+            try:
+                from facecore.fap import arkit
+
+                arkit.with_arkit(clip)
+                notes.append("ARKit weights derived from the FAPs (facecore.fap.arkit)")
+            except (ImportError, ValueError, OSError) as exc:
+                notes.append(f"no ARKit weights ({exc})")
         return InputInfo(str(p), kind, clip, notes=notes)
     if kind == "track":
         from facecore.track.trackfile import Track

@@ -4,8 +4,10 @@ Avatars spell the same key differently: ARKit ``eyeBlinkLeft`` appears as ``eyeB
 ``EyeBlinkLeft`` (Live Link Face), ``eyeblink_left``, ``eyeBlink.L``; FAP keys as ``open_jaw`` or
 ``Open_Jaw``. ``canonical(name)`` folds a name to a comparison form (lower case, no separators, side
 suffixes normalised to ``left``/``right``); ``match_names(wanted, available)`` resolves each wanted name
-to one available name: exact match first, then the canonical form. Ambiguous canonical matches (two
-avatar keys folding to the same form) resolve only exactly.
+to one available name: exact match first, then the canonical form, then (for ARKit names) the FAP
+stage's resolver ``facecore.fap.arkit.resolve`` (namespaces ``head:eyeBlinkLeft``, prefixes
+``blendShape1.eyeBlink_L``, side-first ``left_eyeBlink``). Ambiguous matches (two avatar keys folding
+to the same form) resolve only exactly.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ def match_names(wanted, available) -> tuple[dict[str, str], list[str]]:
     for a in available:
         by_canon.setdefault(canonical(a), []).append(a)
     found, missing = {}, []
+    by_arkit = None
     for w in wanted:
         if w in exact:
             found[w] = w
@@ -51,6 +54,31 @@ def match_names(wanted, available) -> tuple[dict[str, str], list[str]]:
         cands = by_canon.get(canonical(w), [])
         if len(cands) == 1:
             found[w] = cands[0]
-        else:
-            missing.append(w)
+            continue
+        if not cands:
+            if by_arkit is None:
+                by_arkit = _arkit_index(available)
+            a = _arkit(w)
+            c2 = by_arkit.get(a, []) if a else []
+            if len(c2) == 1:
+                found[w] = c2[0]
+                continue
+        missing.append(w)
     return found, missing
+
+
+def _arkit(name: str):
+    try:
+        from facecore.fap.arkit import resolve
+    except ImportError:
+        return None
+    return resolve(name)
+
+
+def _arkit_index(available) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for a in available:
+        c = _arkit(a)
+        if c:
+            out.setdefault(c, []).append(a)
+    return out
