@@ -85,8 +85,64 @@ def run(ctx):
     rms = np.sqrt(np.mean(np.square(err), axis=0))
     rows.append({"figure": "FAP round trip, worst per-FAP RMS error", "value": float(rms.max() * 100),
                  "unit": "% of range", "note": f"0.15 mm noise; worst: {fdt.names[int(np.argmax(rms))]}; target < 5"})
+    rows += _real_rows(ctx)
     rows += _filter_rows(ctx)
     return rows
+
+
+def _real_rows(ctx):
+    """The same figures on the packaged head model + FDT (50 FAPs, 3 260 vertices, 86 expression units)."""
+    try:
+        from facecore import fdt as fdtmod
+        from facecore import model as hm
+
+        f, m = fdtmod.load(), hm.load("full")
+    except (ImportError, OSError) as exc:
+        ctx.log(f"real FDT not available ({exc}); skipping its figures")
+        return []
+    n = len(f.fap_ids)
+    C = np.asarray(f.basis, dtype=np.float64).reshape(n, -1).T
+    lo, hi = f.ranges[:, 0], f.ranges[:, 1]
+    s = solver.BoxLSQ(C, lo, hi)
+    E = np.asarray(m.exp_basis, dtype=np.float64)
+    P = s.project(E)
+    rng = np.random.default_rng(0)
+    F = 120 if ctx.quick else 300
+    t = np.arange(F) / 25.0
+    K = len(E)
+    # a clip-like trajectory: a few units active at a time, each a slow 0..0.6 bump train
+    active = rng.random(K) < 0.15
+    e = np.clip(0.6 * np.sin(2 * np.pi * rng.uniform(0.1, 0.8, K)[None] * t[:, None]
+                             + rng.uniform(0, 2 * np.pi, K)[None]), 0, None) * active[None]
+
+    def ours():
+        s.reset()
+        for i in range(F):
+            s.solve_rhs(P @ e[i])
+
+    t_ours = ctx.timeit(ours, repeat=3 if ctx.quick else 7) / F
+    A, _ = s.augmented()
+    D = e @ E.reshape(K, -1)
+    sub = range(0, F, max(1, F // 20))
+
+    def peer():
+        for i in sub:
+            lsq_linear(A, np.concatenate([D[i], np.zeros(n)]), bounds=(lo, hi), method="bvls", tol=1e-12)
+
+    t_peer = ctx.timeit(peer, repeat=3, warmup=0) / len(sub)
+    err = []
+    for _ in range(60 if ctx.quick else 200):
+        a = rng.uniform(lo, hi)
+        x = s.solve(C @ a + rng.normal(0, 0.15, C.shape[0]))
+        err.append((x - a) / (hi - lo))
+    rms = np.sqrt(np.mean(np.square(err), axis=0))
+    return [
+        {"figure": "FAP solve per frame, real FDT (50 FAPs, 86 expression units), warm", "value": t_ours * 1e3,
+         "unit": "ms/frame", "peer": "scipy lsq_linear bvls", "peer_value": t_peer * 1e3,
+         "note": f"target < 0.2 ms; {F}-frame synthetic expression trajectory, cold cache each clip"},
+        {"figure": "FAP round trip, real FDT, worst per-FAP RMS error", "value": float(rms.max() * 100),
+         "unit": "% of range", "note": f"0.15 mm noise; worst: FAP {int(f.fap_ids[int(np.argmax(rms))])}; target < 5"},
+    ]
 
 
 def _filter_rows(ctx):
