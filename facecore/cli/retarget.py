@@ -70,10 +70,17 @@ def video_tracker(cache_path: Path):
             raise UserError(f"{video}: tracking is not available in this build (no 'facecore track'); "
                             "give a TRACK.npz or a .fap clip") from None
         cache_path.parent.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path)],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            msg = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+        proc = subprocess.Popen([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1)
+        tail = ""
+        for chunk in iter(lambda: proc.stderr.read(256), ""):  # show the tracker's progress bar
+            sys.stderr.write(chunk)
+            sys.stderr.flush()
+            tail = (tail + chunk)[-4000:]
+        if proc.wait() != 0:
+            lines = [ln.strip() for ln in tail.replace("\r", "\n").splitlines() if ln.strip()]
+            msg = lines[-1] if lines else "(no message)"
+            msg = msg.split("facecore track: error: ", 1)[-1]
             raise UserError(f"{video}: tracking failed: {msg}")
         return Track.load(cache_path)
 
