@@ -8,7 +8,7 @@ PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
 
-.PHONY: setup demo test bench addon samples clean
+.PHONY: setup demo test test-numpy2 bench addon samples clean
 
 setup:
 	@bash scripts/setup.sh
@@ -18,6 +18,10 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q -ra --timeout=900 $(PYTEST_ARGS)
+
+# Every test file that does not use bpy, with numpy 2 first on the path (facecore supports 1.26 and 2.x).
+test-numpy2: setup
+	$(PY) tests/test_numpy2.py $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) bench/run.py --out bench/results/latest.json $(BENCH_ARGS)
