@@ -69,6 +69,7 @@ class HeadModel:
     lm_vertices: np.ndarray  # (68,3) int: triangle vertex ids of the frontal landmarks
     lm_bary: np.ndarray  # (68,3)
     jaw_chains: tuple[np.ndarray, ...]  # 17 candidate vertex chains (jaw landmarks 0..16), frontal vertex first
+    jaw_outward: np.ndarray  # (17,3) unit outward normal of the frontal jaw line (z = 0), head frame
     silhouette_candidates: np.ndarray  # (n,) vertex ids that may form the face's occluding contour
     artificial_contour: np.ndarray  # (m,) vertex ids whose outline is not a face outline (neck cut, scalp, ears)
     fp_names: tuple[str, ...]  # MPEG-4 feature point names "2.1", ...
@@ -127,24 +128,28 @@ class HeadModel:
         """The 68 iBUG landmarks (68,3) mm for the FRONTAL default (jaw = first vertex of each chain)."""
         return barycentric(self.mean if shape is None else shape, self.lm_vertices, self.lm_bary)
 
-    def jaw_contour(self, shape: np.ndarray, R: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
-        """Pose-dependent jaw-line vertex ids (17,): per chain, the vertex closest to the occluding contour.
+    def jaw_contour(self, shape: np.ndarray, R: np.ndarray, T: np.ndarray | None = None,
+                    f: float | None = None) -> np.ndarray:
+        """Pose-dependent jaw-line vertex ids (17,): per chain, the vertex that projects OUTERMOST.
 
-        ``R`` (3,3) head->camera rotation, ``T`` (3,) mm translation (``X_cam = R X + T``; OpenCV camera).
-        Without ``T`` the view direction is the optical axis (orthographic). The chosen vertex minimises
-        |n . view| (surface normal perpendicular to the viewing ray) among the chain's vertices.
+        ``R`` (3,3) head->camera rotation, ``T`` (3,) mm translation (``X_cam = R X + T``, OpenCV camera), ``f``
+        focal length in pixels (perspective if both T and f are given, else orthographic). "Outermost" is
+        measured along ``jaw_outward[j]`` (the frontal outward normal of the jaw line, head frame) mapped into
+        the image; on the side turned away from the camera this is the occluding contour, on the side turned
+        towards it the chain's back end (which may then be hidden: check visibility).
         """
         s = np.asarray(shape, float)
-        n = _normals(s, self.triangles)
         out = np.empty(17, np.int64)
+        o_img = (self.jaw_outward @ R.T)[:, :2]
+        o_img /= np.maximum(np.linalg.norm(o_img, axis=1, keepdims=True), 1e-12)
         for j, chain in enumerate(self.jaw_chains):
-            nc = n[chain] @ R.T
-            if T is None:
-                d = np.array([0.0, 0.0, 1.0])[None]
+            pc = s[chain] @ R.T
+            if T is not None and f is not None:
+                pc = pc + T
+                uv = f * pc[:, :2] / pc[:, 2:3]
             else:
-                pc = s[chain] @ R.T + T
-                d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
-            out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
+                uv = pc[:, :2]
+            out[j] = chain[int(np.argmax(uv @ o_img[j]))]
         return out
 
     def fp_index(self, name: str) -> int:
@@ -203,6 +208,18 @@ def _cached(path: str, resolution: str) -> HeadModel:
     return _assemble(_read(path), resolution)
 
 
+def _jaw_outward(lm: np.ndarray) -> np.ndarray:
+    """Outward 2-D normals (17,3) of the frontal jaw polyline lm (17,3), pointing away from its centroid."""
+    p = lm[:, :2]
+    t = np.gradient(p, axis=0)
+    n = np.stack([t[:, 1], -t[:, 0]], 1)
+    c = np.array([0.0, p[:, 1].max()])  # the top of the jaw line, on the midline
+    flip = np.sum(n * (p - c), 1) < 0
+    n[flip] *= -1
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return np.concatenate([n, np.zeros((17, 1))], 1)
+
+
 def _assemble(d: dict, resolution: str) -> HeadModel:
     ptr = d["jaw_chain_ptr"]
     chains = [d["jaw_chain_vertices"][ptr[i]:ptr[i + 1]].astype(np.int64) for i in range(len(ptr) - 1)]
@@ -218,7 +235,9 @@ def _assemble(d: dict, resolution: str) -> HeadModel:
         exp_bounds=np.tile([0.0, 1.0], (k_exp, 1)), id_sigma=d["id_sigma"].astype(np.float64),
         fp_names=tuple(str(x) for x in d["fp_names"]), pupils=d["pupils"].astype(np.float64),
         eye_centres=d["eye_centres"].astype(np.float64), pivot=d["pivot"].astype(np.float64),
-        jaw_joint=d["jaw_joint"].astype(np.float64), helpers=helpers, helper_exp_basis=hexp)
+        jaw_joint=d["jaw_joint"].astype(np.float64), helpers=helpers, helper_exp_basis=hexp,
+        jaw_outward=_jaw_outward(barycentric(d["mean"].astype(np.float64), d["lm_vertices"][:17],
+                                             d["lm_bary"][:17].astype(np.float64))))
     if resolution == "full":
         return HeadModel(
             resolution="full", mean=d["mean"].astype(np.float64), triangles=d["triangles"],

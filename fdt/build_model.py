@@ -129,6 +129,10 @@ def split_loop(loop: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return a, b
 
 
+def barycentric_points(v: np.ndarray, vids: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    return np.einsum("ijk,ij->ik", v[vids], bary)
+
+
 # ------------------------------------------------------------------------------------- the build
 class Builder:
     def __init__(self, src: Source, log=print):
@@ -365,10 +369,12 @@ class Builder:
         between = mid[(v[mid, 1] < v[tip, 1]) & (v[mid, 1] > y81) & (v[mid, 2] > 0)]
         sub = int(between[np.argmin(v[between, 2])])
         fp["9.15"] = vertex_point(tris, sub)
-        # 9.1 left ala: most lateral vertex of the region the nose-width target moves, between tip and 9.15
+        # 9.1 left ala: the most lateral point of the nose wing, i.e. of the region the nose-width target moves
+        # by > 60 % of its maximum, between the heights of 9.15 and the tip
         d = self.src.dense_target("anny/data/mpfb2/targets/nose/nose-scale-horiz-incr.target.gz", self.N)[self.hv]
         mag = np.linalg.norm(d, axis=1)
-        nose_reg = np.nonzero((mag > 0.4 * mag.max()) & (v[:, 0] > 0))[0]
+        nose_reg = np.nonzero((mag > 0.6 * mag.max()) & (v[:, 0] > 0) & (v[:, 1] >= v[sub, 1]) &
+                              (v[:, 1] <= v[tip, 1]))[0]
         fp["9.1"] = vertex_point(tris, int(nose_reg[np.argmax(v[nose_reg, 0])]))
         # cheeks: 5.1 cheek centre = largest cheekPuff displacement on the left; 5.3 cheek bone = largest
         # cheekSquintLeft displacement
@@ -428,8 +434,85 @@ class Builder:
         for i, name in same.items():
             if name is not None:
                 lv[i], lb[i] = fp[name]
+        before = barycentric_points(self.mean, lv, lb)
+        self.refine_landmarks(fp, lv, lb)
         self.lm_vertices, self.lm_bary = lv, lb
         self.symmetrise_landmarks()
+        after = barycentric_points(self.mean, self.lm_vertices, self.lm_bary)
+        shift = np.linalg.norm(after - before, axis=1)
+        moved = {int(i): round(float(shift[i]), 1) for i in np.nonzero(shift > 0.5)[0]}
+        self.meta["landmark_refinement_shift_mm"] = moved
+        self.log(f"landmarks: refined {len(moved)} candidate points (mm): {moved}")
+
+    def refine_landmarks(self, fp, lv, lb):
+        """Corrections of the candidate table, on the subject's RIGHT side (the left is mirrored after):
+
+        * brows 17-21: the vertex where MakeHuman's brow-ridge target (eyebrows-trans-forward) peaks, within 3 mm
+          of the candidate's x (the hm08 mesh has no brow geometry; the artist's target marks the ridge);
+        * nose bridge: 27 = sellion (deepest midline point between the brows and the nose tip); 28, 29 on the
+          midline profile at 1/3 and 2/3 of the height from 27 to the tip 30 (iBUG spaces them evenly);
+        * lower nose 32 = front-most surface point at the frontal midpoint of 31 and 33 (the candidate sat
+          inside the nostril);
+        * outer lip: 50 = Cupid's-bow peak (highest upper-vermilion vertex for 3 < |x| < 15 mm), 49 = upper
+          contour midway (in x) between 48 and 50; lower contour 59, 58 at 2/3 and 1/3 of the corner's x.
+        """
+        v, tris = self.mean, self.tris
+        mid = np.nonzero(np.abs(v[:, 0]) < 1e-6)[0]
+        d = np.linalg.norm(self.src.dense_target("anny/data/mpfb2/targets/eyebrows/eyebrows-trans-forward.target.gz",
+                                                 self.N)[self.hv], axis=1)
+        for i in range(17, 22):
+            x0 = barycentric_points(v, lv[i:i + 1], lb[i:i + 1])[0, 0]
+            sel = np.nonzero((np.abs(v[:, 0] - x0) < 3) & (v[:, 1] > 5) & (v[:, 1] < 40) & (v[:, 2] > -20))[0]
+            if d[sel].max() > 0:
+                lv[i], lb[i] = vertex_point(tris, int(sel[np.argmax(d[sel])]))
+        y_brow = v[lv[21][np.argmax(lb[21])], 1]
+        tip = v[self.fp_vertex(fp["9.3"])]
+        y_lid = v[self.fp_vertex(fp["3.1"]), 1]
+        cand = mid[(v[mid, 1] < y_brow) & (v[mid, 1] > y_lid - 8) & (v[mid, 2] > 0)]
+        sellion = int(cand[np.argmin(v[cand, 2])])
+        lv[27], lb[27] = vertex_point(tris, sellion)
+        front = mid[v[mid, 2] > 0]
+        for i, k in ((28, 1 / 3), (29, 2 / 3)):
+            y = v[sellion, 1] + k * (tip[1] - v[sellion, 1])
+            hit = mo.cast_frontal(v, tris, 0.0, y)
+            lv[i], lb[i] = hit
+        p31 = barycentric_points(v, lv[31:32], lb[31:32])[0]
+        p33 = barycentric_points(v, lv[33:34], lb[33:34])[0]
+        hit = mo.cast_frontal(v, tris, (p31[0] + p33[0]) / 2, (p31[1] + p33[1]) / 2)
+        if hit is not None:
+            lv[32], lb[32] = hit
+        lip = self.lip_vertices
+        is_lip = np.zeros(len(v), bool)
+        is_lip[lip] = True
+        # outer contour: lip vertices with a non-lip neighbour (not across the mouth opening)
+        border = np.array([i for i in lip if any(not is_lip[j] for j in self.nb[i])], np.int64)
+        border = border[~np.isin(border, self.loops["mouth"])]
+        right = border[v[border, 0] < 0]
+        corner = v[self.fp_vertex(fp["8.3"])] * [-1, 1, 1]
+        ycorner = corner[1]
+        upper = right[v[right, 1] > ycorner]
+        lower = right[v[right, 1] < ycorner]
+
+        def contour(vs, x):
+            """Surface point on the border polyline (vertices sorted by x) at abscissa x (frontal cast)."""
+            o = vs[np.argsort(v[vs, 0])]
+            y = float(np.interp(x, v[o, 0], v[o, 1]))
+            hit = mo.cast_frontal(v, tris, x, y)
+            return hit if hit is not None else vertex_point(tris, int(vs[np.argmin(np.abs(v[vs, 0] - x))]))
+
+        bow = upper[(v[upper, 0] < -3) & (v[upper, 0] > -15)]
+        peak = int(bow[np.argmax(v[bow, 1])])
+        lv[50], lb[50] = vertex_point(tris, peak)
+        lv[49], lb[49] = contour(upper, (corner[0] + v[peak, 0]) / 2)
+        lv[59], lb[59] = contour(lower, corner[0] * 2 / 3)
+        lv[58], lb[58] = contour(lower, corner[0] / 3)
+        # copy the refined right-side points to their left partners (symmetrise_landmarks copies left -> right)
+        partner = {21 - k: 22 + k for k in range(5)}
+        partner.update({32: 34, 49: 53, 50: 52, 59: 55, 58: 56})
+        for r, left in partner.items():
+            lv[left], lb[left] = self.mirror[lv[r]], lb[r].copy()
+        fp["8.10"] = (self.mirror[lv[50]], lb[50].copy())  # left high point of the Cupid's bow
+        fp["8.9"] = (lv[50].copy(), lb[50].copy())  # right high point
 
     def symmetrise_landmarks(self):
         """Make the right-side landmarks the mirror images of the left-side ones (iBUG index pairs)."""
@@ -485,10 +568,13 @@ class Builder:
         inner |= inner[self.mirror]
         self.artificial = np.nonzero(artificial)[0]
         self.silhouette = np.nonzero(~artificial & ~inner)[0]
-        # jaw chains: for each jaw landmark j, the vertices of the lower face near the horizontal line (cheek
-        # points 0-4, 12-16) or vertical line (chin points 5-11) through the frontal landmark, from its frontal
-        # position back to the front of the ear; the contour point is chosen per pose (``facecore.model``).
-        ok = ~inner & ~scalp & ~np.isin(np.arange(len(v)), mo.grow(self.loops["neck"], nb, 1))
+        # jaw chains: for each jaw landmark j, candidate vertices: for the cheek points 0-4 / 12-16 the skin near
+        # the horizontal line through the frontal landmark, from 10 mm behind it to 90 mm forward; for the chin
+        # points 5-11 a ball around it. The contour point is chosen per pose (``HeadModel.jaw_contour``).
+        openings = np.zeros(len(v), bool)
+        for k in ("mouth", "eye_l", "eye_r"):
+            openings[mo.grow(self.loops[k], nb, 1)] = True
+        ok = ~openings & ~scalp & ~np.isin(np.arange(len(v)), mo.grow(self.loops["neck"], nb, 1))
         self.jaw_chains = []
         for j in range(17):
             a = self.lm_vertices[j][np.argmax(self.lm_bary[j])]
@@ -496,12 +582,13 @@ class Builder:
             if j <= 4 or j >= 12:
                 same_side = np.sign(v[:, 0]) == np.sign(p[0])
                 sel = ok & same_side & (np.abs(v[:, 1] - p[1]) < 3.0) & (v[:, 2] >= p[2] - 10) & \
-                    (v[:, 2] <= p[2] + 70) & (np.abs(v[:, 0]) >= 15)
+                    (v[:, 2] <= p[2] + 90) & (np.abs(v[:, 0]) >= 12)
                 order = np.argsort(v[sel, 2])
             else:
-                sel = ok & (np.abs(v[:, 0] - p[0]) < 3.0) & (v[:, 1] <= p[1] + 12) & (v[:, 2] > p[2] - 45) & \
-                    (v[:, 1] > p[1] - 40) & (v[:, 2] < p[2] + 15)
-                order = np.argsort(-v[sel, 2])
+                # chin: a 22 mm ball around the frontal point below the mouth (the outline there moves sideways
+                # as well as back when the head turns)
+                sel = ok & (np.linalg.norm(v - p, axis=1) < 22.0) & (v[:, 1] < v[self.fp_vertex(self.fp["8.2"]), 1])
+                order = np.argsort(np.linalg.norm(v[sel] - p, axis=1))
             chain = np.nonzero(sel)[0][order]
             chain = np.concatenate([[a], chain[chain != a]])
             self.jaw_chains.append(chain.astype(np.int64))

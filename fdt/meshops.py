@@ -107,3 +107,22 @@ def closest_point_on_triangles(p: np.ndarray, v: np.ndarray, tris: np.ndarray) -
     d = np.linalg.norm(q - p[None], axis=1)
     i = int(np.argmin(d))
     return i, bary[i], float(d[i])
+
+
+def cast_frontal(v: np.ndarray, tris: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """First surface hit of the ray from (x, y, +inf) along -z: (triangle vertex ids (3,), barycentric (3,)) of
+    the front-most triangle containing (x, y) in the xy projection, or None."""
+    a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    den = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+    ok = np.abs(den) > 1e-12
+    den = np.where(ok, den, 1.0)
+    w0 = ((b[:, 1] - c[:, 1]) * (x - c[:, 0]) + (c[:, 0] - b[:, 0]) * (y - c[:, 1])) / den
+    w1 = ((c[:, 1] - a[:, 1]) * (x - c[:, 0]) + (a[:, 0] - c[:, 0]) * (y - c[:, 1])) / den
+    w2 = 1 - w0 - w1
+    inside = ok & (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9)
+    if not inside.any():
+        return None
+    z = w0 * a[:, 2] + w1 * b[:, 2] + w2 * c[:, 2]
+    z = np.where(inside, z, -np.inf)
+    i = int(np.argmax(z))
+    return tris[i].copy(), np.array([w0[i], w1[i], w2[i]])
