@@ -164,6 +164,7 @@ out["registered_after"] = [c["class"] for c in out["classes"]
 out["ops_after"] = sorted(dir(bpy.ops.facecore))
 out["ext_dir_after"] = os.path.exists(os.path.join(os.environ["BLENDER_USER_RESOURCES"],
                                                    "extensions", "user_default", "facecore"))
+out["site_after"] = sorted(os.listdir(site)) if os.path.isdir(site) else []
 print("PROBE-JSON " + json.dumps(out))
 """
 
@@ -222,6 +223,9 @@ def test_install_enable_import_uninstall(addon_zip, tmp_path):
     assert r["registered_after"] == []
     assert not (set(r["ops_after"]) & {c["idname"].split(".", 1)[1] for c in operators})
     assert r["ext_dir_after"] is False
+    leftovers = [n for n in r["site_after"] if n.split("-")[0].split(".")[0] in
+                 {"facecore", "facecore_blender", "cv2", "scipy", "trimesh", "opencv_python_headless"}]
+    assert leftovers == [], f"bundled wheels left installed after uninstall: {leftovers}"
 
 
 @pytest.mark.blender
