@@ -209,8 +209,9 @@ def run(args) -> int:
         ledger["produced"].append(f"FAPs: {fap_path} ({info.clip.n_frames} frames)")
 
     # avatar + retarget
-    from facecore_blender import pipeline  # imports bpy
-    import bpy
+    from facecore_blender import pipeline  # imports bpy (facecore itself never does)
+
+    bpy = pipeline.bpy
 
     av = pipeline.build_avatar_file(out_dir / "avatar.blend")
     ledger["produced"].append(f"avatar: {av['out']} ({av['shape_keys']} shape keys; {av['source']})")
