@@ -34,12 +34,25 @@ fi
 [ -n "$PY" ] || { echo "setup: Python 3.11 is required (bpy 5.0.1 is built only for 3.11)" >&2; exit 1; }
 
 stamp="$VENV/.facecore-setup"
-want=$(cat pyproject.toml setup.py scripts/setup.sh scripts/requirements-dev.txt | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml $(ls setup.py 2>/dev/null) scripts/setup.sh scripts/requirements-dev.txt | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && "$VENV/bin/python" -c "import facecore" 2>/dev/null; then
   exit 0
 fi
 
-[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
+if [ ! -x "$VENV/bin/python" ]; then
+  if ! "$PY" -m venv "$VENV"; then
+    # Debian's python3 needs the pythonX.Y-venv package for ensurepip.
+    rm -rf "$VENV"
+    if command -v apt-get >/dev/null 2>&1; then
+      if [ "$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi
+      echo "setup: installing python3.11-venv (needed to create $VENV)"
+      $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3.11-venv
+      "$PY" -m venv "$VENV"
+    else
+      echo "setup: '$PY -m venv' failed; install Python 3.11 with its venv module" >&2; exit 1
+    fi
+  fi
+fi
 # pip prints one warning per package for local index folders this machine may lack; hide those.
 pip() { "$VENV/bin/python" -m pip "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
 # setuptools>=77 for the SPDX licence string; <82 keeps pkg_resources, which
