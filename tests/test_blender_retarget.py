@@ -301,3 +301,11 @@ def test_export_glb_and_fbx(bpy_clean, avatar_file, tmp_path):
         assert cli(["retarget", str(tmp_path / "c.fap"), "--avatar", str(avatar_file),
                     "--out", str(tmp_path / "o.blend"), "--export", str(out)]) == 0
         assert out.stat().st_size > 1000
+        if ext == "glb":  # the glTF JSON chunk carries the head rotation and morph-weight animation
+            import struct
+
+            data = out.read_bytes()
+            n = struct.unpack_from("<I", data, 12)[0]
+            doc = json.loads(data[20:20 + n])
+            paths = {c["target"]["path"] for a in doc.get("animations", []) for c in a["channels"]}
+            assert {"rotation", "weights"} <= paths, paths
