@@ -8,7 +8,8 @@ Blender isolation
 
 Fixtures
     ``bpy_clean``   the ``bpy`` module after ``read_homefile(use_empty=True,
-                    use_factory_startup=True)`` (an empty scene, ~20 ms; keeps enabled add-ons).
+                    use_factory_startup=True)`` (an empty scene, ~20 ms; keeps enabled add-ons),
+                    with the movie frame cache limited to 64 MB.
                     Tests using it are marked ``blender`` automatically.
     ``blender_user_resources``  the isolated ``BLENDER_USER_RESOURCES`` folder (Path).
     ``samples``     ``samples("cap12") -> Path`` (fetched, sha256-verified); also
@@ -68,6 +69,8 @@ def bpy_clean(blender_user_resources):
     import bpy
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    # Blender caches decoded movie frames up to 4 GB by default; keep test processes small.
+    bpy.context.preferences.system.memory_cache_limit = 64
     return bpy
 
 
