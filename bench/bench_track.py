@@ -1,0 +1,87 @@
+"""Tracker benchmarks: speed with a per-stage breakdown, and the ablation without silhouettes / interest points.
+
+Speed: frames per second on carphone (176x144) and cap12 (400x300), and on cap12 resized to 320x240 and
+640x480, one process. Ablation on carphone (and cap12 unless --quick): share of frames with confidence >= 0.35,
+lost frames, landmark agreement with per-frame detection (median inter-ocular NME).
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+
+def _frames(ctx, name, n, size=None):
+    from facecore import video
+
+    out = []
+    with video.open(ctx.sample(name)) as clip:
+        for _, f in zip(range(n), clip):
+            im = f.image
+            if size is not None:
+                im = cv2.resize(im, size, interpolation=cv2.INTER_LINEAR)
+            out.append(im)
+    return out
+
+
+def _run(frames, config=None):
+    from facecore.track.tracker import Tracker
+
+    h, w = frames[0].shape[:2]
+    tr = Tracker(w, h, config=config)
+    res, stages = [], {}
+    t0 = time.perf_counter()
+    for i, im in enumerate(frames):
+        r = tr.process(im, index=i)
+        for k, v in r.timings.items():
+            stages[k] = stages.get(k, 0.0) + v
+        res.append(r)
+    return res, time.perf_counter() - t0, stages
+
+
+def _baseline(frames):
+    from facecore.landmarks import ShapePredictor
+    from facecore.landmarks.detect import FaceDetector
+
+    det, sp = FaceDetector(), ShapePredictor.load()
+    out = []
+    for im in frames:
+        d = det.detect(im)
+        out.append(sp.predict(im, max(d, key=lambda x: x.width).box, mode="subpixel") if d else None)
+    return out
+
+
+def run(ctx):
+    from facecore.track.tracker import TrackerConfig
+
+    rows = []
+    n = 60 if ctx.quick else 200
+    clips = [("carphone 176x144", _frames(ctx, "carphone", n)),
+             ("cap12 320x240", _frames(ctx, "cap12", n, (320, 240))),
+             ("cap12 640x480", _frames(ctx, "cap12", n, (640, 480)))]
+    for label, fr in clips:
+        res, sec, stages = _run(fr)
+        rows.append({"figure": f"track fps {label}", "value": len(fr) / sec, "unit": "frames/s", "peer": "target",
+                     "peer_value": 30.0, "note": f"{len(fr)} frames, one process, shared machine"})
+        for k, v in sorted(stages.items()):
+            if k != "total":
+                rows.append({"figure": f"track stage {k} {label}", "value": 1000 * v / len(fr), "unit": "ms/frame"})
+    abl_clips = clips[:1] if ctx.quick else clips[:2]
+    for label, fr in abl_clips:
+        base = _baseline(fr)
+        for name, cfg in (("full", TrackerConfig()), ("no silhouette", TrackerConfig(use_silhouette=False)),
+                          ("no interest points", TrackerConfig(use_interest=False))):
+            res, _, _ = _run(fr, cfg)
+            conf = np.array([r.confidence for r in res])
+            lost = sum(r.status == "lost" for r in res)
+            nme = [np.linalg.norm(r.landmarks - b, axis=1).mean() / np.linalg.norm(b[36] - b[45])
+                   for r, b in zip(res, base) if b is not None and r.status in ("ok", "reinit")]
+            rows.append({"figure": f"ablation {name} {label}: confidence>=0.35", "value": 100 * float((conf >= 0.35).mean()),
+                         "unit": "%"})
+            rows.append({"figure": f"ablation {name} {label}: lost frames", "value": int(lost), "unit": "frames"})
+            if nme:
+                rows.append({"figure": f"ablation {name} {label}: NME vs detection", "value": 100 * float(np.median(nme)),
+                             "unit": "% IOD"})
+    return rows
