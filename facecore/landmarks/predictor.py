@@ -279,7 +279,8 @@ class ShapePredictor:
     def box_from_shape(self, shape) -> np.ndarray:
         """The box :meth:`predict_from_shape` uses for ``shape`` ((P, 2) or (K, P, 2) pixels).
 
-        Returns (4,) or (K, 4) float64 ``[left, top, right, bottom]`` (square, inclusive)."""
+        Returns (4,) or (K, 4) float64 ``[left, top, right, bottom]`` (square, inclusive; values
+        within 1e-9 relative of an integer are snapped to it)."""
         s = np.asarray(shape, dtype=np.float64)
         single = s.ndim == 2
         if single:
@@ -287,11 +288,16 @@ class ShapePredictor:
         flat = s.reshape(s.shape[0], -1)
         ab = flat @ self._K.T  # (K, 2): a, b of the similarity initial -> shape
         scale = np.hypot(ab[:, 0], ab[:, 1])
-        if (scale <= 0).any() or not np.isfinite(scale).all():
+        if (scale <= 1e-6).any() or not np.isfinite(scale).all():
             raise ValueError("shape is degenerate (all points coincide)")
         c = s.mean(axis=1)
         tl = c - scale[:, None] * self._init_mean[None, :]
         boxes = np.concatenate([tl, tl + scale[:, None]], axis=1)
+        # snap values within rounding noise of an integer, so that a shape placed exactly in an
+        # integer box (e.g. the mean shape) gives back that box and predict()'s exact result
+        near = np.round(boxes)
+        snap = np.abs(boxes - near) <= 1e-9 * np.maximum(1.0, np.abs(boxes))
+        boxes = np.where(snap, near, boxes)
         return boxes[0] if single else boxes
 
     # ------------------------------------------------------------------------------------
