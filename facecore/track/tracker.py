@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .blas import single_threaded
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE
 from .deformable import DeformableModel, SurfacePoints
@@ -228,10 +229,11 @@ class Tracker:
         t0 = _time.perf_counter()
         timings: dict = {}
         res = None
-        if self.tracking:
-            res = self._track(gray, index, time, timings)
-        if res is None:
-            res = self._initialise(gray, index, time, timings)
+        with single_threaded():
+            if self.tracking:
+                res = self._track(gray, index, time, timings)
+            if res is None:
+                res = self._initialise(gray, index, time, timings)
         timings["total"] = _time.perf_counter() - t0
         res.timings = timings
         return res

@@ -1,0 +1,74 @@
+"""Run the tracker's small linear algebra on one BLAS thread.
+
+The tracker's matrices are small (a few hundred rows, < 150 columns). Multi-threaded OpenBLAS spends more time
+synchronising its threads than computing on them, and on a loaded machine it is several times slower
+(measured: the fit stage took 290 ms/frame with the default threads and 38 ms/frame with one, carphone, 2 busy
+cores). ``single_threaded()`` sets OpenBLAS (the BLAS of the numpy/scipy wheels) to one thread for the
+duration of a ``with`` block and restores the previous count afterwards. Where OpenBLAS cannot be found (other
+BLAS, no ``/proc``) it does nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import threading
+
+_lock = threading.Lock()
+_funcs = None
+
+
+def _find():
+    out = []
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {line.split()[-1] for line in f if "openblas" in line.lower() and "/" in line}
+    except OSError:
+        return out
+    for p in sorted(paths):
+        try:
+            lib = ctypes.CDLL(p)
+        except OSError:
+            continue
+        for suffix in ("64_", ""):
+            get = getattr(lib, "openblas_get_num_threads" + suffix, None)
+            set_ = getattr(lib, "openblas_set_num_threads" + suffix, None)
+            if get is not None and set_ is not None:
+                get.restype = ctypes.c_int
+                set_.argtypes = [ctypes.c_int]
+                out.append((get, set_))
+                break
+    return out
+
+
+def _libs():
+    global _funcs
+    if _funcs is None:
+        import numpy  # noqa: F401  (make sure numpy's OpenBLAS is loaded before scanning)
+
+        _funcs = _find()
+    return _funcs
+
+
+@contextlib.contextmanager
+def single_threaded():
+    """Context manager: OpenBLAS on one thread inside the block (no-op without OpenBLAS)."""
+    libs = _libs()
+    if not libs:
+        yield
+        return
+    with _lock:
+        prev = [get() for get, _ in libs]
+        for _, set_ in libs:
+            set_(1)
+    try:
+        yield
+    finally:
+        with _lock:
+            for (_, set_), n in zip(libs, prev):
+                set_(max(1, n))
+
+
+def thread_counts() -> list[int]:
+    """Current thread counts of the OpenBLAS libraries found (empty if none)."""
+    return [get() for get, _ in _libs()]
