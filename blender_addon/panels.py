@@ -46,6 +46,7 @@ def draw_settings(layout, context):
         row.prop(st, "frame_start")
         row.prop(st, "frame_end")
     col.prop(st, "scene_start")
+    col.prop(st, "retime")
 
     col = layout.column(align=True)
     if st.track_running:

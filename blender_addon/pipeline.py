@@ -11,7 +11,10 @@ so key value 1.0 always means "the FAP at the upper bound" of the table that bui
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +28,28 @@ from . import animation
 RANGES_PROP = "facecore_fap_ranges"
 HEAD_BONE_CANDIDATES = ("head", "Head", "DEF-head", "ORG-head", "mixamorig:Head", "Head_M", "c_head.x",
                         "CC_Base_Head", "J_Bip_C_Head", "spine.006", "DEF-spine.006", "neck", "Neck")
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence Blender's C-level prints ("Info: Saved as ...", "Read blend: ...") on stdout, so the
+    commands' own output (e.g. ``--json``) stays clean. A no-op when stdout has no file descriptor."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, OSError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
 
 
 class AvatarError(RuntimeError):
@@ -121,8 +146,13 @@ def _object_head_target(meshes, objs):
 
 
 def apply_input(info, mapping, targets: Targets, options: M.Options | None = None, ranges=None,
-                scene_start: int = 1, action_name: str | None = None, set_scene_range: bool = False):
-    """Evaluate ``mapping`` on ``info`` and write the Action. Returns ``(ApplyReport, Evaluation)``."""
+                scene_start: int = 1, action_name: str | None = None, set_scene_range: bool = False,
+                retime: bool = False):
+    """Evaluate ``mapping`` on ``info`` and write the Action. Returns ``(ApplyReport, Evaluation)``.
+
+    ``retime``: place keys at scene time (scene fps / clip fps per clip frame, fractional frames) instead
+    of one scene frame per clip frame. ``set_scene_range``: set the scene's frame range (and its fps to
+    the clip's) to the written animation."""
     if ranges is None:
         ranges = ranges_for(targets.meshes)
     m = mapping
@@ -133,7 +163,7 @@ def apply_input(info, mapping, targets: Targets, options: M.Options | None = Non
     name = action_name or f"facecore_{info.clip.name}"
     report = animation.apply_evaluation(ev, meshes=targets.meshes, armature=targets.armature,
                                         head_object=targets.head_object, scene=scene, scene_start=scene_start,
-                                        action_name=name)
+                                        retime=retime, action_name=name)
     if set_scene_range:
         scene.frame_start = int(round(report.frame_start))
         scene.frame_end = int(round(report.frame_end))
@@ -150,7 +180,8 @@ def open_avatar(path) -> None:
     if not p.is_file():
         raise AvatarError(f"{p}: no such avatar file")
     try:
-        bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
+        with quiet_stdout():
+            bpy.ops.wm.open_mainfile(filepath=str(p.resolve()), load_ui=False)
     except RuntimeError as exc:
         raise AvatarError(f"{p}: not a readable .blend file ({str(exc).strip()})") from exc
 
@@ -158,7 +189,8 @@ def open_avatar(path) -> None:
 def save_blend(path) -> Path:
     p = Path(path).resolve()
     p.parent.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=str(p), check_existing=False, compress=True)
+    with quiet_stdout():
+        bpy.ops.wm.save_as_mainfile(filepath=str(p), check_existing=False, compress=True)
     return p
 
 
@@ -167,13 +199,14 @@ def export(path) -> Path:
     p = Path(path).resolve()
     p.parent.mkdir(parents=True, exist_ok=True)
     s = p.suffix.lower()
-    if s in (".glb", ".gltf"):
-        bpy.ops.export_scene.gltf(filepath=str(p), export_format="GLB" if s == ".glb" else "GLTF_SEPARATE",
-                                  export_animations=True, export_morph=True, export_skins=True)
-    elif s == ".fbx":
-        bpy.ops.export_scene.fbx(filepath=str(p), bake_anim=True, add_leaf_bones=False)
-    else:
+    if s not in (".glb", ".gltf", ".fbx"):
         raise ValueError(f"{p}: unknown export format '{s}' (use .glb, .gltf or .fbx)")
+    with quiet_stdout():
+        if s in (".glb", ".gltf"):
+            bpy.ops.export_scene.gltf(filepath=str(p), export_format="GLB" if s == ".glb" else "GLTF_SEPARATE",
+                                      export_animations=True, export_morph=True, export_skins=True)
+        else:
+            bpy.ops.export_scene.fbx(filepath=str(p), bake_anim=True, add_leaf_bones=False)
     return p
 
 

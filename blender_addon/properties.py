@@ -59,6 +59,9 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
     frame_start: IntProperty(name="Start", default=0, min=0, description="First clip frame to apply")
     frame_end: IntProperty(name="End", default=250, min=0, description="Last clip frame to apply (inclusive)")
     scene_start: IntProperty(name="Scene start", default=1, description="Scene frame of the first applied clip frame")
+    retime: BoolProperty(name="Retime to scene fps", default=True,
+                         description="Place keys at the clip's timing when the scene's frame rate differs "
+                                     "from the clip's (otherwise one scene frame per clip frame)")
     show_landmarks: BoolProperty(name="Show landmarks", default=True,
                                  description="Draw the tracked landmarks over the clip in the Movie Clip Editor")
     # Runtime state of the Track operator (not user settings).

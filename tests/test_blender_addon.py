@@ -102,11 +102,15 @@ def test_demo_avatar_and_apply_operators(addon, tmp_path):
     st.track_path = str(_synthetic_track(tmp_path / "t.npz"))
     st.mapping = "arkit"
     st.gain = 0.5
+    bpy.context.scene.render.fps = 50  # the clip is 25 fps: retimed, clip frame 29 lands on scene frame 59
     assert bpy.ops.facecore.apply() == {"FINISHED"}
     rig_action = st.armature.animation_data.action
     assert rig_action is not None and rig_action.name.startswith("facecore_")
-    bpy.context.scene.frame_set(30)
+    bpy.context.scene.frame_set(59)
     assert keys["jawOpen"].value == pytest.approx(0.5, abs=1e-5)  # weight 1.0 x gain 0.5
+    bpy.context.scene.frame_set(30)  # clip frame 14.5 of 29: interpolated
+    assert keys["jawOpen"].value == pytest.approx(0.5 * 14.5 / 29, abs=1e-4)
+    st.retime = False
     # a second apply keeps the first action
     assert bpy.ops.facecore.apply() == {"FINISHED"}
     assert st.armature.animation_data.action != rig_action and rig_action.use_fake_user
