@@ -7,6 +7,9 @@ Figures:
   includes the bone-local quaternion conversion and the F-curve ``update()`` (sort + handles).
 * peer: Blender's ``keyframe_insert`` per frame and channel on the same rig, measured on 300 frames x 70
   channels and reported per 10,000 frames assuming *linear* scaling (a lower bound: it is superlinear).
+* ``facecore retarget TRACK.npz`` in-process on the real demo avatar for a 1,000-frame synthetic track
+  (the model's expression units): load + FAP estimation + mapping + open avatar + write + save, seconds;
+  and the part of it spent in the Blender write (``apply_input``).
 """
 
 from __future__ import annotations
@@ -105,7 +108,60 @@ def run(ctx):
         pb.keyframe_insert("rotation_quaternion", frame=f + 1)
     peer = (time.perf_counter() - t0) * N_FRAMES / n_peer
     value = float(np.median(times))
-    return [{"figure": f"write Action {N_FRAMES} frames x {N_KEYS + 4} channels (bulk foreach_set)",
+    rows = _retarget_rows(ctx, bpy)
+    return rows + [{"figure": f"write Action {N_FRAMES} frames x {N_KEYS + 4} channels (bulk foreach_set)",
              "value": value, "unit": "s", "peer": "keyframe_insert (linear extrapolation of "
                                                    f"{n_peer} frames)", "peer_value": peer,
              "note": f"target < 1 s; median of {len(times)}; {N_KEYS} shape keys + head quaternion"}]
+
+
+def _retarget_rows(ctx, bpy):
+    from facecore import model as hm
+    from facecore.retarget import rotation as rot
+    from facecore.track.trackfile import Track
+
+    from facecore_blender import pipeline
+
+    out = ctx.out_dir
+    m = hm.load()
+    n = 300 if ctx.quick else 1000
+    t = np.arange(n)
+    rng = np.random.default_rng(1)
+    K = m.n_exp
+    expr = np.zeros((n, K), np.float32)
+    for j in rng.choice(52, 8, replace=False):
+        expr[:, j] = np.clip(np.sin(t / rng.uniform(8, 40) + rng.uniform(0, 6)), 0, 1)
+    eul = np.column_stack([8 * np.sin(t / 40), 20 * np.sin(t / 60), 4 * np.sin(t / 30)])
+    q = rot.matrix_to_quat(rot.R0_FRONTAL @ rot.euler_to_head_rotation(*np.radians(eul).T))
+    track = out / "bench.track.npz"
+    Track(video="bench.mp4", fps=25.0, width=640, height=480, focal_px=800.0, frame=t, time=t / 25.0,
+          status=np.zeros(n, np.int8), confidence=np.ones(n, np.float32), quaternion=q, rotation_deg=eul,
+          translation=np.tile([0, 0, 600.0], (n, 1)), expression=expr, identity=np.zeros(m.n_id, np.float32),
+          landmarks=np.zeros((n, 68, 2), np.float32), expression_names=list(m.exp_names)).save(track)
+    avatar = out / "avatar.blend"
+    pipeline.build_avatar_file(avatar)
+    secs, writes = [], []
+    orig = pipeline.apply_input
+
+    def timed(*a, **k):
+        t0 = time.perf_counter()
+        try:
+            return orig(*a, **k)
+        finally:
+            writes.append(time.perf_counter() - t0)
+
+    pipeline.apply_input = timed
+    try:
+        for _ in range(1 if ctx.quick else 3):
+            t0 = time.perf_counter()
+            rep = pipeline.retarget_file(track, avatar, out / "bench_out.blend", mapping="fap")
+            secs.append(time.perf_counter() - t0)
+    finally:
+        pipeline.apply_input = orig
+    ctx.log(f"retarget: {rep['apply']['n_fcurves']} F-curves, notes {rep['notes']}")
+    note = (f"{n} frames, demo avatar ({len(rep['apply']['keys'])} mapped keys on "
+            f"{len({m for v in rep['apply']['keys'].values() for m, _ in v})} meshes), median of {len(secs)}")
+    return [{"figure": f"facecore retarget TRACK.npz ({n} frames) end to end", "value": float(np.median(secs)),
+             "unit": "s", "note": note + "; includes FAP estimation and .blend save"},
+            {"figure": f"  of which evaluate + write the Action ({n} frames)", "value": float(np.median(writes)),
+             "unit": "s", "note": note}]
