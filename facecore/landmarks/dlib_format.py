@@ -417,7 +417,8 @@ class _Tokens:
         t = self.pos
         n = self.scalar("u", what)
         if n * per_item > self.starts.size - self.pos:
-            self.fail(t, f"{what}: size {n} is larger than the rest of the file can hold")
+            self.fail(t, f"{what}: size {n} is larger than the rest of the file can hold "
+                      "(truncated file?)")
         return n
 
     def floats(self, idx_mant: np.ndarray, what: str) -> np.ndarray:
@@ -463,7 +464,8 @@ def parse_model_bytes(buf: bytes, path="<bytes>", sha256: str = "") -> ShapeMode
     twoP = nr
     P = twoP // 2
     if 2 * twoP > tk.starts.size - tk.pos:
-        tk.fail(t_hdr, f"initial_shape size {nr} is larger than the rest of the file")
+        tk.fail(t_hdr, f"initial_shape size {nr} is larger than the rest of the file "
+                    "(truncated file?)")
     init = tk.floats(tk.pos + 2 * np.arange(twoP), "initial_shape")
     tk.pos += 2 * twoP
 

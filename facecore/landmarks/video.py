@@ -16,7 +16,9 @@ detector on the same frame:
   RMS residual exceeds ``max_residual`` (default 0.3 of the mean shape's RMS radius; frontal faces with
   expressions stay well below, a diverged cascade does not);
 * scale jump: the similarity scale changed by more than a factor ``max_scale_jump`` (1.5) from the
-  previous frame.
+  previous frame;
+* no texture: the grey-level standard deviation inside the box is below ``min_contrast`` (4 grey
+  levels; a cascade run on a blank or covered frame still returns a plausible mean-like shape).
 
 Coordinates: pixels, image frame; boxes dlib-style inclusive ``(left, top, right, bottom)`` ints.
 """
@@ -107,6 +109,7 @@ class VideoLandmarker:
     min_size: float = 12.0
     max_residual: float = 0.3
     max_scale_jump: float = 1.5
+    min_contrast: float = 4.0
     _prev: np.ndarray | None = field(default=None, init=False, repr=False)
     _prev_scale: float | None = field(default=None, init=False, repr=False)
     _last_box: tuple | None = field(default=None, init=False, repr=False)
@@ -145,8 +148,10 @@ class VideoLandmarker:
         res = float(np.sqrt(((d - fit) ** 2).sum(axis=1).mean()))
         return scale, res / (scale * np.sqrt(self._mean_ss / len(m)))
 
-    def check_shape(self, points, image_shape) -> str:
-        """Empty string if ``points`` pass the loss test, else the reason they fail."""
+    def check_shape(self, points, image_shape, image=None) -> str:
+        """Empty string if ``points`` pass the loss test, else the reason they fail.
+
+        ``image`` (optional) enables the texture test on the landmarks' bounding box."""
         p = np.asarray(points, dtype=np.float64)
         H, W = image_shape[:2]
         outside = ((p[:, 0] < 0) | (p[:, 0] > W - 1) | (p[:, 1] < 0) | (p[:, 1] > H - 1)).mean()
@@ -162,6 +167,14 @@ class VideoLandmarker:
             jump = max(scale / self._prev_scale, self._prev_scale / scale)
             if jump > self.max_scale_jump:
                 return f"scale jumped by x{jump:.2f}"
+        if image is not None:
+            x0, y0 = np.clip(np.floor(p.min(axis=0)).astype(int), 0, [W - 1, H - 1])
+            x1, y1 = np.clip(np.ceil(p.max(axis=0)).astype(int), 0, [W - 1, H - 1])
+            step = max(1, int(min(x1 - x0, y1 - y0) // 32))
+            patch = image[y0:y1 + 1:step, x0:x1 + 1:step]
+            sd = float(patch.std()) if patch.size else 0.0
+            if sd < self.min_contrast:
+                return f"no face texture (grey-level std {sd:.1f})"
         return ""
 
     # ------------------------------------------------------------------------------------
@@ -184,7 +197,7 @@ class VideoLandmarker:
                 reason = "face left the image"
             else:
                 exact, sub = self._predict(image, box)
-                reason = self.check_shape(sub, image.shape)
+                reason = self.check_shape(sub, image.shape, image)
                 if not reason:
                     self._accept(exact, sub, box)
                     self._since_detect += 1
@@ -200,7 +213,7 @@ class VideoLandmarker:
             return FrameLandmarks(idx, time, "lost", reason=reason or "no face detected")
         exact, sub = self._predict(image, det.box)
         self._prev_scale = None  # a fresh detection may legitimately change the scale
-        bad = self.check_shape(sub, image.shape)
+        bad = self.check_shape(sub, image.shape, image)
         self._accept(exact, sub, det.box)
         self._since_detect = 0
         if bad:  # keep this frame's result, but do not track from it
