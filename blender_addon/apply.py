@@ -57,12 +57,8 @@ def apply_from_settings(context, st):
     if st.use_selected_meshes:
         meshes += [o for o in context.selected_objects if o.type == "MESH" and o not in meshes]
     meshes = [m for m in meshes if m.data.shape_keys is not None]
-    spec = mapping_spec(st)
-    probe = pipeline._mapping(spec, None) if spec == "fap" else None
     ranges = pipeline.ranges_for(meshes or None)
-    m = M.resolve(spec, ranges) if probe is None or ranges is not None else probe
-    if spec == "fap" and ranges is None:
-        raise ValueError("the 'fap' mapping needs FAP ranges: use the demo avatar or install the FDT tables")
+    m = pipeline.resolve_mapping(mapping_spec(st), ranges)
     head_mode = st.head_target
     targets = pipeline.find_targets(m, head_mode=head_mode, bone=st.bone or None, armature=st.armature,
                                     meshes=meshes or None, head_object=st.head_object)

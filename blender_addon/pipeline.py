@@ -220,9 +220,9 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
     t0 = time.perf_counter()
     info = inputs.load(input_path, track_video=track_video)
     open_avatar(avatar)
-    targets = find_targets(_mapping(mapping, None), head_mode=head_mode, bone=bone)
-    ranges = ranges_for(targets.meshes)
-    m = _mapping(mapping, ranges)
+    keyed = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.data.shape_keys is not None]
+    ranges = ranges_for(keyed)
+    m = resolve_mapping(mapping, ranges)
     targets = find_targets(m, head_mode=head_mode, bone=bone)
     report, _ev = apply_input(info, m, targets, options=options, ranges=ranges, scene_start=scene_start,
                               set_scene_range=True)
@@ -235,10 +235,11 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
             "notes": info.notes + targets.notes, "seconds": round(time.perf_counter() - t0, 3)}
 
 
-def _mapping(spec: str, ranges):
+def resolve_mapping(spec: str, ranges):
+    """``fap`` / ``arkit`` / JSON path -> Mapping; a clear error when ``fap`` has no ranges."""
     if spec == "fap" and ranges is None:
-        # a placeholder for target discovery only; evaluate() needs the real ranges
-        return M.Mapping(name="fap", channels=[], head=M.HeadSpec("bone", "head"))
+        raise M.MappingError("the 'fap' mapping needs FAP ranges: this avatar was not built by facecore and the "
+                             "FDT tables (facecore.fdt) are not available")
     return M.resolve(spec, ranges)
 
 
