@@ -203,3 +203,52 @@ def test_preview_landmark_mapping(tmp_path):
     assert lm.shape == (68, 2) and preview.landmarks_at(str(path), 999) is None
     v = preview.to_view(np.array([[0.0, 0.0], [319.0, 239.0]]), 240)
     np.testing.assert_allclose(v, [[0.5, 239.5], [319.5, 0.5]])  # top-left pixel centre -> top of the view
+
+
+def test_preview_draw_callback_maps_landmarks_to_the_region(addon, tmp_path, monkeypatch):
+    """The draw handler's glue with a fake clip editor context and a recording gpu module (headless
+    Blender has no UI to draw into)."""
+    import types
+
+    from facecore_blender import preview
+
+    bpy = addon
+    path = _synthetic_track(tmp_path / "t.npz")
+    st = bpy.context.scene.facecore
+    st.track_path = str(path)
+    drawn = {}
+
+    class Shader:
+        def uniform_float(self, *a):
+            pass
+
+    class Batch:
+        def draw(self, shader):
+            drawn["drawn"] = True
+
+    gpu = types.ModuleType("gpu")
+    gpu.shader = types.SimpleNamespace(from_builtin=lambda name: Shader())
+    gpu.state = types.SimpleNamespace(point_size_set=lambda s: None)
+    batch_mod = types.ModuleType("gpu_extras.batch")
+    batch_mod.batch_for_shader = lambda shader, kind, attrs: drawn.update(kind=kind, pos=attrs["pos"]) or Batch()
+    monkeypatch.setitem(sys.modules, "gpu", gpu)
+    monkeypatch.setitem(sys.modules, "gpu_extras.batch", batch_mod)
+
+    class View2D:  # zoom 2, image origin at region (10, 20)
+        def view_to_region(self, x, y, clip=True):
+            return (10 + 2 * x, 20 + 2 * y)
+
+    clip = types.SimpleNamespace(frame_start=1, frame_offset=0, size=(320, 240))
+    scene = types.SimpleNamespace(facecore=st, frame_current=4)
+    fake = types.SimpleNamespace(scene=scene, space_data=types.SimpleNamespace(clip=clip),
+                                 region=types.SimpleNamespace(view2d=View2D()))
+    monkeypatch.setattr(bpy, "context", fake)
+    preview._draw()
+    assert drawn.get("drawn") and drawn["kind"] == "POINTS" and len(drawn["pos"]) == 68
+    lm = preview.landmarks_at(str(path), 3)  # scene frame 4 = clip frame 3
+    x, y = lm[0]
+    assert drawn["pos"][0] == pytest.approx((10 + 2 * (x + 0.5), 20 + 2 * (240 - y - 0.5)))
+    st.show_landmarks = False
+    drawn.clear()
+    preview._draw()
+    assert not drawn
