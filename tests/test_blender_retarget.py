@@ -309,3 +309,28 @@ def test_export_glb_and_fbx(bpy_clean, avatar_file, tmp_path):
             doc = json.loads(data[20:20 + n])
             paths = {c["target"]["path"] for a in doc.get("animations", []) for c in a["channels"]}
             assert {"rotation", "weights"} <= paths, paths
+
+
+@pytest.mark.slow
+def test_retarget_video_tracks_once_and_caches(bpy_clean, avatar_file, tmp_path):
+    from facecore.cli.demo import DEFAULT_CLIP
+    from facecore.track.trackfile import Track
+
+    out = tmp_path / "v.blend"
+    args = ["retarget", str(DEFAULT_CLIP), "--avatar", str(avatar_file), "--out", str(out), "--mapping", "arkit",
+            "--track-end", "10", "--focal", "444.4", "--report", str(tmp_path / "r.json")]
+    assert cli(args) == 0
+    cache = tmp_path / "v.track.npz"
+    track = Track.load(cache)
+    assert track.n_frames == 10
+    stamp = cache.stat().st_mtime_ns
+    assert cli(args) == 0 and cache.stat().st_mtime_ns == stamp  # re-apply: not re-tracked
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["frames"] == 10 and rep["apply"]["head"].startswith("bone")
+    bpy_clean.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy_clean.data.objects["facecore_rig"]
+    ok = np.flatnonzero(track.usable())
+    H = rot.camera_to_head_rotation(track.quaternion)
+    for i in ok[[0, -1]]:
+        bpy_clean.context.scene.frame_set(int(i) + 1)
+        np.testing.assert_allclose(world_rotation(bpy_clean, rig, "head"), rot.head_to_blender(H[i]), atol=1e-4)

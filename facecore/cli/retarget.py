@@ -23,6 +23,8 @@ def add_arguments(p):
     p.add_argument("--out", required=True, metavar="OUT.blend", help="output .blend")
     p.add_argument("--mapping", default="fap", help="fap (default), arkit or a JSON mapping file")
     p.add_argument("--export", metavar="OUT.glb|OUT.fbx", help="also export glTF (.glb/.gltf) or FBX")
+    p.add_argument("--track-end", type=int, metavar="N", help="video input: track only the frames before N")
+    p.add_argument("--focal", type=float, metavar="PX", help="video input: camera focal length in pixels")
     add_apply_options(p)
     p.add_argument("--report", metavar="REPORT.json", help="write the report as JSON here")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -52,8 +54,9 @@ def options_from_args(args):
                    frame_range=tuple(args.frames) if args.frames else None)
 
 
-def video_tracker(cache_path: Path):
-    """``track_video(path) -> Track`` running ``facecore track`` in a subprocess, cached at ``cache_path``."""
+def video_tracker(cache_path: Path, extra: list[str] | None = None):
+    """``track_video(path) -> Track`` running ``facecore track`` in a subprocess, cached at ``cache_path``
+    (reused while it is newer than the video and was made with the same ``extra`` tracker arguments)."""
     from facecore.cli import UserError
 
     def track_video(video):
@@ -61,7 +64,9 @@ def video_tracker(cache_path: Path):
 
         if cache_path.is_file() and cache_path.stat().st_mtime >= Path(video).stat().st_mtime:
             try:
-                return Track.load(cache_path)
+                cached = Track.load(cache_path)
+                if cached.meta.get("facecore_retarget_track_args", []) == list(extra or []):
+                    return cached
             except TrackFileError:
                 pass
         try:
@@ -70,7 +75,8 @@ def video_tracker(cache_path: Path):
             raise UserError(f"{video}: tracking is not available in this build (no 'facecore track'); "
                             "give a TRACK.npz or a .fap clip") from None
         cache_path.parent.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.Popen([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path)],
+        proc = subprocess.Popen([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path),
+                                 *(extra or [])],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1)
         tail = ""
         for chunk in iter(lambda: proc.stderr.read(256), ""):  # show the tracker's progress bar
@@ -82,7 +88,10 @@ def video_tracker(cache_path: Path):
             msg = lines[-1] if lines else "(no message)"
             msg = msg.split("facecore track: error: ", 1)[-1]
             raise UserError(f"{video}: tracking failed: {msg}")
-        return Track.load(cache_path)
+        track = Track.load(cache_path)
+        track.meta = {**track.meta, "facecore_retarget_track_args": list(extra or [])}
+        track.save(cache_path)
+        return track
 
     return track_video
 
@@ -102,7 +111,9 @@ def run(args) -> int:
         kind = kind_of(args.input)
     except InputError as exc:
         raise UserError(str(exc)) from None
-    tracker = video_tracker(out.with_suffix(".track.npz")) if kind == "video" else None
+    extra = (["--end", str(args.track_end)] if args.track_end else []) + \
+        (["--focal", str(args.focal)] if args.focal else [])
+    tracker = video_tracker(out.with_suffix(".track.npz"), extra) if kind == "video" else None
 
     from facecore_blender import pipeline  # imports bpy
 
