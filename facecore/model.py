@@ -110,12 +110,13 @@ class HeadModel:
     def shape(self, a_id=None, a_exp=None) -> np.ndarray:
         """mean + id_basis . a_id + exp_basis . a_exp -> (V,3) mm. Missing trailing coefficients are 0."""
         s = self.mean.copy()
+        V = self.n_vertices
         if a_id is not None:
-            a = np.asarray(a_id, float)
-            s += np.tensordot(a, self.id_basis[: len(a)], axes=1)
+            a = np.asarray(a_id, np.float32)
+            s += (a @ self.id_basis[: len(a)].reshape(len(a), -1)).reshape(V, 3)
         if a_exp is not None:
-            e = np.asarray(a_exp, float)
-            s += np.tensordot(e, self.exp_basis[: len(e)], axes=1)
+            e = np.asarray(a_exp, np.float32)
+            s += (e @ self.exp_basis[: len(e)].reshape(len(e), -1)).reshape(V, 3)
         return s
 
     def sample_identity(self, rng: np.random.Generator, scale: float = 1.0, n_components: int | None = None):

@@ -705,7 +705,7 @@ def manifest_entry(path: Path, arrays: dict, script_version: str, meta: dict) ->
     return {
         "file": path.name,
         "source": {"package": WHEEL_SPEC, "sha256": WHEEL_SHA256},
-        "script": f"fdt/{Path(sys.argv[0]).name if False else 'build'}",
+        "script": "fdt/build_model.py",
         "script_version": script_version,
         "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         "bytes": path.stat().st_size,
@@ -724,7 +724,6 @@ def build(out_dir: Path = DATA, wheel: Path | None = None, log=print) -> dict:
     path = out_dir / "head_model.npz"
     write_npz(path, arrays)
     entry = manifest_entry(path, arrays, SCRIPT_VERSION, b.meta)
-    entry["script"] = "fdt/build_model.py"
     update_manifest(out_dir, "head_model", entry)
     log(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) sha256 {entry['file_sha256'][:16]}")
     return entry
