@@ -69,3 +69,30 @@ def test_batch_three_good_one_corrupt_then_resume(tmp_path):
     _facecore("batch", str(clips[0]), "--avatar", str(av), "--out", str(out))
     s = json.loads((out / "summary.json").read_text())
     assert s["clips"][0]["status"] == "done" and s["clips"][0]["frames"] == 31
+
+
+def test_batch_sample_videos_plus_corrupt_video(tmp_path, samples):
+    """The acceptance run on videos: the embedded performer clip and two fetched sample clips (first 24
+    frames each) plus a corrupt .mp4; then a second run skips the three finished ones."""
+    from facecore.cli.demo import DEFAULT_CLIP
+
+    av = tmp_path / "avatar.blend"
+    assert _facecore("avatar", "--out", str(av)).returncode == 0
+    vids = [DEFAULT_CLIP, samples("carphone"), samples("cap13")]
+    bad = tmp_path / "corrupt.mp4"
+    bad.write_bytes(DEFAULT_CLIP.read_bytes()[:5000])  # truncated container
+    out = tmp_path / "out"
+    args = ["batch", *map(str, vids + [bad]), "--avatar", str(av), "--out", str(out), "--jobs", "2",
+            "--track-end", "24", "--mapping", "arkit"]
+    r = _facecore(*args)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["counts"] == {"done": 3, "skipped": 0, "failed": 1}, r.stderr[-3000:]
+    by = {c["name"]: c for c in s["clips"]}
+    assert "corrupt.mp4" in by["corrupt"]["error"]
+    for v in vids:
+        c = by[v.stem]
+        assert c["frames"] == 24 and c["tracked_fraction"] > 0.5 and c["mean_confidence"] > 0
+        assert (out / f"{v.stem}.blend").is_file() and (out / f"{v.stem}.track.npz").is_file()
+    r = _facecore(*args)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["counts"] == {"done": 0, "skipped": 3, "failed": 1}, r.stderr[-3000:]

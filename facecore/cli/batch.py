@@ -38,6 +38,7 @@ def add_arguments(p):
     p.add_argument("--export", choices=("glb", "fbx"), help="also export each result")
     p.add_argument("--force", action="store_true", help="redo clips that already finished")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds per clip before it is stopped")
+    p.add_argument("--track-end", type=int, metavar="N", help="video inputs: track only the frames before N")
     add_apply_options(p)
 
 
@@ -66,6 +67,8 @@ def _retarget_args(args, src: Path, out_dir: Path, name: str) -> list[str]:
         cmd += ["--neutral", *map(str, args.neutral)]
     if args.frames:
         cmd += ["--frames", *map(str, args.frames)]
+    if args.track_end:
+        cmd += ["--track-end", str(args.track_end)]
     return cmd
 
 
@@ -163,7 +166,8 @@ def run(args) -> int:
     if Path(args.mapping).is_file():
         mapping_id += "|" + hashlib.sha1(Path(args.mapping).read_bytes()).hexdigest()
     settings = [str(avatar.resolve()), str(a.st_mtime_ns), mapping_id, args.export or "", str(args.smoothing),
-                str(args.gain), str(args.neutral), str(args.frames), str(args.start), str(args.head), str(args.bone)]
+                str(args.gain), str(args.neutral), str(args.frames), str(args.start), str(args.head), str(args.bone),
+                str(args.track_end)]
     progress = _Progress(len(srcs))
     t0 = time.perf_counter()
     results: dict[int, dict] = {}
