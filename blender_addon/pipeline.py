@@ -11,10 +11,7 @@ so key value 1.0 always means "the FAP at the upper bound" of the table that bui
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,32 +21,11 @@ import bpy
 from facecore.retarget import mapping as M
 
 from . import animation
+from .console import quiet_stdout
 
 RANGES_PROP = "facecore_fap_ranges"
 HEAD_BONE_CANDIDATES = ("head", "Head", "DEF-head", "ORG-head", "mixamorig:Head", "Head_M", "c_head.x",
                         "CC_Base_Head", "J_Bip_C_Head", "spine.006", "DEF-spine.006", "neck", "Neck")
-
-
-@contextlib.contextmanager
-def quiet_stdout():
-    """Silence Blender's C-level prints ("Info: Saved as ...", "Read blend: ...") on stdout, so the
-    commands' own output (e.g. ``--json``) stays clean. A no-op when stdout has no file descriptor."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, ValueError, OSError):
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, fd)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
-        os.close(devnull)
 
 
 class AvatarError(RuntimeError):

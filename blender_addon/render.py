@@ -7,6 +7,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from .console import quiet_stdout
+
 
 def setup(scene, width: int = 320, height: int = 240, engine: str = "BLENDER_WORKBENCH"):
     """Configure ``scene`` for a small still render: PNG RGB, Standard view transform, the engine."""
@@ -37,7 +39,8 @@ def render_frames(scene, frames, out_dir, prefix: str = "avatar") -> list[Path]:
         scene.frame_set(int(f))
         p = out_dir / f"{prefix}_{int(f):04d}.png"
         scene.render.filepath = str(p)
-        bpy.ops.render.render(write_still=True, scene=scene.name)
+        with quiet_stdout():
+            bpy.ops.render.render(write_still=True, scene=scene.name)
         paths.append(p)
     return paths
 
