@@ -17,10 +17,13 @@ Modes:
 * ``"subpixel"``: the same cascade, but the final shape is returned unrounded as float64 pixels.
 
 The implementation evaluates all trees of a cascade at once: every split's pixel difference is
-computed in one gather, the 2**depth-leaf decision is a table lookup on the packed split bits, and
-the leaf increments are gathered into a (trees + 1, 2P) float32 stack whose column sums are taken
-strictly sequentially (a reduction along axis 0 of a C-ordered array, checked at import time
-against ``np.add.accumulate``; pairwise summation would flip roundings).
+computed in one gather, the leaf of each complete tree is a table lookup on its split bits (packed
+into an integer with an exact float32 matrix product), and the leaf increments are added to the
+shape strictly one by one in tree order in float32 (pairwise summation would flip roundings and
+move points by pixels). The in-order sum uses SciPy's C++ CSR kernel ``csr_matvecs`` (the selected
+leaves are the unit-weight nonzeros of a sparse row, added in stored order); where that kernel is
+missing or fails the import-time exactness check, a NumPy reduction along axis 0 of a C-ordered
+(trees, 2P) stack is used (itself checked against ``np.add.accumulate``).
 """
 
 from __future__ import annotations
@@ -84,6 +87,34 @@ def _sequential_reduce_ok() -> bool:
 _REDUCE_OK = _sequential_reduce_ok()
 
 
+def _load_csr_matvecs():
+    """SciPy's C++ ``csr_matvecs`` kernel (``Y += A @ X`` for a CSR ``A`` and dense ``X``), which
+    adds the selected rows of ``X`` into ``Y`` one by one in stored order, in float32: the
+    sequential tree summation without gathering a (trees, 2P) stack first. Checked against the
+    NumPy path on import; None if unavailable or not exactly sequential."""
+    try:
+        from scipy.sparse import _sparsetools
+        fn = _sparsetools.csr_matvecs
+    except (ImportError, AttributeError):  # pragma: no cover - depends on the SciPy build
+        return None
+    rng = np.random.default_rng(0)
+    X = (rng.standard_normal((64, 136)) * 0.03).astype(np.float32)
+    X[::7] *= np.float32(1e-4)
+    cur = (rng.random(136) * 2).astype(np.float32)
+    rows = rng.integers(0, 64, (2, 500)).astype(np.int32)
+    ref = np.stack([np.add.accumulate(np.vstack([cur, X[r]]), axis=0)[-1] for r in rows])
+    Y = np.array([cur, cur], dtype=np.float32)
+    try:
+        fn(2, 64, 136, np.array([0, 500, 1000], dtype=np.int32), rows.reshape(-1),
+           np.ones(1000, dtype=np.float32), X.reshape(-1), Y.reshape(-1))
+    except Exception:  # pragma: no cover
+        return None
+    return fn if np.array_equal(Y, ref) else None
+
+
+_CSR_MATVECS = _load_csr_matvecs()
+
+
 def _seq_sum0(stack: np.ndarray) -> np.ndarray:
     """Column sums of ``stack`` (rows, ...) in float32, adding the rows strictly in order."""
     if _REDUCE_OK:
@@ -95,7 +126,7 @@ class _Cascade:
     """Per-cascade arrays laid out for vectorised evaluation."""
 
     __slots__ = ("T", "S", "F", "i12", "thr", "leaves", "leaf_base", "anchor_xy", "dx", "dy",
-                 "lut", "bitw", "depth")
+                 "lut", "bitw", "depth", "leaves_flat", "ap", "ones")
 
     def __init__(self, model: ShapeModel, c: int):
         si = model.split_idx[c]
@@ -106,7 +137,12 @@ class _Cascade:
         self.i12 = np.ascontiguousarray(si.reshape(-1, 2).T, dtype=np.intp)  # (2, T*S)
         self.thr = np.ascontiguousarray(model.split_thresh[c].reshape(-1), dtype=np.float32)
         self.leaves = np.ascontiguousarray(model.leaf_values[c].reshape(T * (S + 1), 2 * P))
-        self.leaf_base = (np.arange(T, dtype=np.intp) * (S + 1))
+        self.leaves_flat = self.leaves.reshape(-1)
+        self.leaf_base = np.arange(T, dtype=np.int32) * (S + 1)
+        # CSR row pointers / unit weights for up to 4 faces (see _CSR_MATVECS)
+        self.ap = [np.arange(k + 1, dtype=np.int32) * max(T - 1, 0) for k in range(5)]
+        self.ones = np.ones(4 * max(T - 1, 0), dtype=np.float32)
+
         a = model.anchor_idx[c].astype(np.intp)
         self.anchor_xy = np.stack([2 * a, 2 * a + 1])  # (2, F) into the flat x0,y0,x1,... shape
         self.dx = np.ascontiguousarray(model.deltas[c][:, 0], dtype=np.float32)
@@ -120,6 +156,13 @@ class _Cascade:
             self.bitw = None
             self.lut = None
 
+    def csr_constants(self, K: int):
+        """Row pointers and unit weights of the (K, T*(S+1)) selection matrix of trees 1..T-1."""
+        if K < len(self.ap):
+            return self.ap[K], self.ones[: K * (self.T - 1)]
+        return (np.arange(K + 1, dtype=np.int32) * (self.T - 1),
+                np.ones(K * (self.T - 1), dtype=np.float32))
+
 
 def _leaf_lut(depth: int) -> np.ndarray:
     """Leaf index for every pattern of the 2**depth - 1 split bits of a complete tree.
@@ -132,7 +175,7 @@ def _leaf_lut(depth: int) -> np.ndarray:
         bit = (codes >> node) & 1
         node = 2 * node + 2 - bit
     leaf = node - S
-    return leaf.astype(np.uint8 if S < 255 else np.intp)
+    return leaf.astype(np.int32)
 
 
 def _as_intensity_image(image) -> tuple[np.ndarray, bool]:
@@ -362,10 +405,18 @@ class ShapePredictor:
                 leaf = cas.lut.take(code.astype(np.intp))
             else:
                 leaf = self._traverse(bits.reshape(K, T, S), cas).reshape(-1)
-            rows = (cas.leaf_base + leaf.reshape(K, T)).T  # (T, K)
-            stack = cas.leaves.take(rows, axis=0)  # (T, K, 2P) float32
-            stack[0] += cur  # cur + leaf_0 (float addition is commutative)
-            cur = _seq_sum0(stack)  # ((cur + leaf_0) + leaf_1) + ... in order
+            rows = (cas.leaf_base + leaf.reshape(K, T)).astype(np.int32, copy=False)  # (K, T)
+            if _CSR_MATVECS is not None and T > 1:
+                # cur + leaf_0, then the other leaves added one by one in tree order (in C++)
+                nxt = cur + cas.leaves.take(rows[:, 0], axis=0)
+                ap, ones = cas.csr_constants(K)
+                _CSR_MATVECS(K, cas.leaves.shape[0], nxt.shape[1], ap, rows[:, 1:].reshape(-1),
+                             ones, cas.leaves_flat, nxt.reshape(-1))
+                cur = nxt
+            else:
+                stack = cas.leaves.take(rows.T, axis=0)  # (T, K, 2P) float32
+                stack[0] += cur  # cur + leaf_0 (float addition is commutative)
+                cur = _seq_sum0(stack)  # ((cur + leaf_0) + leaf_1) + ... in order
         return cur
 
     @staticmethod
