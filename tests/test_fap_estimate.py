@@ -102,14 +102,18 @@ def test_user_range_and_auto_neutral(tables):
     fdt, model = tables
     rng = np.random.default_rng(1)
     K = len(model.exp_names)
-    F = 120
-    e = rng.uniform(0.2, 0.6, (F, K))
-    e[70:90] = 0.02 + rng.normal(0, 0.002, (20, K))  # the only calm, neutral stretch
+    F = 200
+    rest = np.full(K, 0.1)  # the performer's resting face is not the model's zero expression
+    e = rest + rng.normal(0, 0.03, (F, K))  # resting, with tracking jitter
+    for a in (20, 90, 150):  # expression bursts
+        e[a:a + 25] += rng.uniform(0.2, 0.5, K)
+    e[60:80] = 0.0  # a stretch at the MODEL's neutral (e.g. a tracker glitch): not the performer's
+    e[120:140] = rest + rng.normal(0, 0.002, (20, K))  # the calm resting stretch
     track = make_track(model, e, np.zeros((F, 3)))
     rows, how = cal.choose_neutral_frames(track, "auto", cal.expression_gram(model.exp_basis, K))
-    assert how == "auto" and rows.min() >= 70 and rows.max() < 90 and len(rows) == 15
-    n = cal.calibrate(track, model, fdt, (75, 80))
-    assert n.method == "range" and list(n.frames) == [75, 76, 77, 78, 79]
+    assert how == "auto" and rows.min() >= 120 and rows.max() < 140 and len(rows) == 15
+    n = cal.calibrate(track, model, fdt, (125, 130))
+    assert n.method == "range" and list(n.frames) == [125, 126, 127, 128, 129]
     with pytest.raises(cal.CalibrationError, match="no usable frame in the neutral range 500:510"):
         cal.calibrate(track, model, fdt, (500, 510))
     assert cal.parse_range("3:9") == (3, 9)

@@ -14,9 +14,15 @@ taken from the video:
   frames are averaged.
 * ``"auto"``: the most neutral stretch found automatically: among all windows of
   ``max(5, round(0.5 s * fps))`` consecutive usable frames, the one minimising
-  ``mean_t ||E e_t||^2 + mean_t ||E (e_t - mean e)||^2`` (mm^2), i.e. the least expression
-  displacement from the model's neutral plus the least motion within the window. Both terms are
-  computed in the 3-D displacement space of the expression basis ``E`` through its K x K Gram matrix.
+  ``mean_t ||E (e_t - e_med)||^2 + mean_t ||E (e_t - mean e)||^2`` (mm^2): closest to the clip's
+  resting face plus the least motion within the window. ``e_med`` is each expression unit's median
+  over the usable frames, i.e. the performer's resting face under the assumption that every unit is
+  active less than half of the time (expressions come in bursts). Measuring the distance to the
+  model's zero expression instead picks tracker-biased stretches: on cap12 it chose frames 835-846
+  (face close to the camera), whose neutral leaves a median |FAP| of 4.0 % of the range over the
+  clip, against 1.3 % for the median rule (frames 450-461) and 2.6 % for the first frames. Both
+  terms are computed in the 3-D displacement space of the expression basis ``E`` through its K x K
+  Gram matrix.
 
 The neutral expression ``e_n`` is the mean of the chosen frames' expression coefficients, so
 ``S_id = mean + id_basis . identity + exp_basis . e_n`` (mm, head frame) and every frame's
@@ -110,32 +116,30 @@ def choose_neutral_frames(track, method="first", gram: np.ndarray | None = None,
 
 
 def _auto_window(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
-    e = np.nan_to_num(np.asarray(track.expression, dtype=np.float64))
     K = gram.shape[0]
-    e = e[:, :K]
-    energy = np.einsum("fi,ij,fj->f", e, gram, e)  # ||E e_t||^2 per frame, mm^2
+    e = np.nan_to_num(np.asarray(track.expression, dtype=np.float64))[:, :K]
+    rest = np.median(e[usable], axis=0)  # the resting face (see the module docstring)
+    d = e - rest
+    energy = np.einsum("fi,ij,fj->f", d, gram, d)  # ||E (e_t - e_med)||^2 per frame, mm^2
     W = max(5, int(round(AUTO_WINDOW_S * float(track.fps))))
     F = len(e)
-    if F < W or not any(usable[i:i + W].all() for i in range(F - W + 1)):
-        W = max(1, min(W, int(usable.sum())))
     best, best_score = None, np.inf
-    # sliding sums for the mean and the within-window spread: spread = mean ||E(e_t - ebar)||^2
-    #   = mean ||E e_t||^2 - ||E ebar||^2
-    csum_e = np.vstack([np.zeros(K), np.cumsum(e, axis=0)])
+    # sliding sums: spread = mean ||E(d_t - dbar)||^2 = mean ||E d_t||^2 - ||E dbar||^2
+    csum_d = np.vstack([np.zeros(K), np.cumsum(d, axis=0)])
     csum_en = np.concatenate([[0.0], np.cumsum(energy)])
     csum_ok = np.concatenate([[0], np.cumsum(usable.astype(int))])
     for i in range(F - W + 1):
         if csum_ok[i + W] - csum_ok[i] != W:
             continue
         mean_en = (csum_en[i + W] - csum_en[i]) / W
-        ebar = (csum_e[i + W] - csum_e[i]) / W
-        spread = mean_en - float(ebar @ gram @ ebar)
+        dbar = (csum_d[i + W] - csum_d[i]) / W
+        spread = mean_en - float(dbar @ gram @ dbar)
         score = mean_en + spread
         if score < best_score:
             best, best_score = i, score
-    if best is None:  # no window of consecutive usable frames: fall back to the least-expressed frames
+    if best is None:  # no window of consecutive usable frames: the frames closest to the resting face
         rows = np.flatnonzero(usable)
-        return rows[np.argsort(energy[rows])[:W]]
+        return np.sort(rows[np.argsort(energy[rows])[:W]])
     return np.arange(best, best + W)
 
 
