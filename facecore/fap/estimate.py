@@ -128,14 +128,20 @@ def _load_tables(model, fdt, name):
     if model is None:
         from facecore import model as hm
 
-        model = hm.load("full")
+        try:
+            model = hm.load("full")
+        except (RuntimeError, OSError, KeyError, ValueError) as exc:  # ModelError is a RuntimeError
+            raise EstimateError(f"{name}: cannot load the head model ({type(exc).__name__}: {exc})") from exc
     if fdt is None:
         try:
             from facecore import fdt as fdtmod
         except ImportError:
             raise EstimateError(f"{name}: the MPEG-4 face deformation table (facecore.fdt) is not available "
                                 "in this build") from None
-        fdt = fdtmod.load()
+        try:
+            fdt = fdtmod.load()
+        except (RuntimeError, OSError, KeyError, ValueError) as exc:
+            raise EstimateError(f"{name}: cannot load the FAP table ({type(exc).__name__}: {exc})") from exc
     return model, fdt
 
 
