@@ -94,21 +94,22 @@ def solve_box_qp(G: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
             fidx = np.flatnonzero(state)
             chol = _cholesky(G[idx][:, idx]) if len(idx) else None
             Gfa = G[idx][:, fidx] if len(idx) and len(fidx) else None
-            entry = (idx, fidx, chol, Gfa)
+            # multiplier sign per fixed variable: at lo the multiplier is g, at hi -g (both must be
+            # >= 0), so viol = sign * g with sign -1 at lo, +1 at hi, 0 for pinned (lo == hi)
+            sign = np.where(pinned[fidx], 0.0, state[fidx].astype(np.float64))
+            entry = (idx, fidx, chol, Gfa, lo[idx], hi[idx], G[fidx], sign)
             if key is not None:
                 if len(cache) >= _CACHE_SIZE:
                     cache.clear()
                 cache[key] = entry
-        idx, fidx, chol, Gfa = entry
+        idx, fidx, chol, Gfa, lof, hif, Gfix, sign = entry
         if len(idx):
             rhs = b[idx]
             if Gfa is not None:
                 rhs = rhs - Gfa @ x[fidx]
             y, _ = _dpotrs(chol, rhs, lower=0)
             xf = x[idx]
-            lof, hif = lo[idx], hi[idx]
-            below, above = y < lof, y > hif
-            if not (below.any() or above.any()):
+            if not ((y < lof).any() or (y > hif).any()):
                 x[idx] = y
             else:
                 p = y - xf
@@ -135,10 +136,7 @@ def solve_box_qp(G: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
         # free subproblem solved: check the multipliers of the fixed variables
         if not len(fidx):
             break
-        g = G[fidx] @ x - b[fidx]
-        # at lo the multiplier is g (must be >= 0); at hi it is -g (must be >= 0)
-        viol = np.where(state[fidx] < 0, -g, g)
-        viol[pinned[fidx]] = 0.0
+        viol = sign * (Gfix @ x - b[fidx])
         j = int(np.argmax(viol))
         if viol[j] <= tol * scale:
             break
