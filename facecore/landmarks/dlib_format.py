@@ -175,13 +175,14 @@ class ShapeModel:
 # Token chain
 
 
-def token_starts(buf, block: int = 16384, group: int = 1024, _force_sequential=False) -> np.ndarray:
+def token_starts(buf, block: int = 8192, group: int = 2048, _force_sequential=False) -> np.ndarray:
     """Byte offsets of every token of a dlib stream ``buf`` (bytes or uint8 array).
 
     Returns an int64 array of increasing offsets (all inside the buffer); the first is 0. A token's
     length is ``1 + (control & 0x0F)``; in a truncated stream the last token's payload runs past the
-    end (the caller checks). The chain is followed by
-    vectorised walkers (see the module docstring); the result equals a byte-by-byte walk.
+    end (the caller checks). The chain is followed by vectorised walkers started every ``block``
+    bytes, ``group`` walkers at a time (see the module docstring); the result equals a
+    byte-by-byte walk.
     """
     b = np.frombuffer(buf, dtype=np.uint8) if not isinstance(buf, np.ndarray) else buf
     N = int(b.size)
@@ -386,7 +387,6 @@ class _Tokens:
             return
         self.need(int(idx.max()) + 1, what)
         c = self.ctrl[idx]
-        maxn = {"u": 8, "l": 8, "i": 4, "m": 8, "e": 2}[kind]
         # one lookup table over the control byte: reserved bits, zero or too many bytes, sign
         ok_ctrl = _ctrl_table(kind)
         bad = ~ok_ctrl[c]
