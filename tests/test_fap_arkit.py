@@ -1,6 +1,5 @@
 """ARKit names (spelling variants, scheme detection) and the FAP -> ARKit mapping table."""
 
-import json
 
 import numpy as np
 import pytest
