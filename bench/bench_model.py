@@ -107,4 +107,18 @@ def run(ctx):
                     full.landmarks_3d(full.shape(a[: full.n_id], a[full.n_id:]))).max()
     rows.append(dict(figure="landmark error tracking vs full (random identity+expression)", value=float(lm_err),
                      unit="mm", note="exact by construction (correspondence vertices are kept)"))
+    # independent check of the 68 correspondences: dlib's predictor on a painted frontal render (reference only)
+    try:
+        from fdt import dlib_check
+    except ImportError as exc:  # dlib-bin / face_recognition_models missing
+        ctx.log(f"dlib check skipped: {exc}")
+        return rows
+    err, _ = dlib_check.check(0.0, ctx.out_dir / "dlib_check.png")
+    if err is None:
+        rows.append(dict(figure="dlib landmarks on the painted mean-head render", value=float("nan"), unit="%IOD",
+                         note="dlib found no face"))
+        return rows
+    groups = ", ".join(f"{g} {err[list(i)].mean():.1f}" for g, i in dlib_check.GROUPS.items())
+    rows.append(dict(figure="model landmarks 17-67 vs dlib on a painted frontal render", value=float(err[17:].mean()),
+                     unit="%IOD", note=f"per group: {groups}; lips/brows painted from MPFB2 masks/targets"))
     return rows

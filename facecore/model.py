@@ -80,6 +80,7 @@ class HeadModel:
     eye_centres: np.ndarray  # (2,3) eyeball rotation centres [left, right]
     pivot: np.ndarray  # (3,) FP 7.1, head rotation centre (top of the spine)
     jaw_joint: np.ndarray  # (3,)
+    regions: dict  # vertex id sets: "lips" (MPFB2 lip mask), "brows" (brow-ridge target), "ears"
     loops: dict  # boundary loops: "neck", "mouth" (inner lip line), "eye_l", "eye_r" (lid margins)
     tri_uv: np.ndarray | None  # (F,3,2) per-corner UVs of the hm08 layout (full resolution only)
     source_vertex: np.ndarray  # (V,) hm08 base.obj vertex id of each vertex
@@ -230,6 +231,8 @@ def _assemble(d: dict, resolution: str) -> HeadModel:
     hexp = {str(n): d[f"helper_{n}_exp_basis"] for n in d["helper_names"]}
     k_exp = len(d["exp_names"])
     loops = {k: d[f"loop_{k}"].astype(np.int64) for k in ("neck", "mouth", "eye_l", "eye_r")}
+    regions = {"lips": d["lip_vertices"].astype(np.int64), "brows": d["brow_vertices"].astype(np.int64),
+               "ears": d["ear_vertices"].astype(np.int64)}
     common = dict(
         version=str(np.asarray(d["version"]).reshape(-1)[0]), exp_names=tuple(str(x) for x in d["exp_names"]),
         exp_group=tuple(str(x) for x in d["exp_group"]), exp_sigma=np.full(k_exp, 0.5),
@@ -247,7 +250,7 @@ def _assemble(d: dict, resolution: str) -> HeadModel:
             jaw_chains=tuple(chains), silhouette_candidates=d["silhouette_candidates"].astype(np.int64),
             artificial_contour=d["artificial_contour"].astype(np.int64),
             fp_vertices=d["fp_vertices"].astype(np.int64), fp_bary=d["fp_bary"].astype(np.float64),
-            fp_offset=d["fp_offset"].astype(np.float64), loops=loops, tri_uv=d["tri_uv"], source_vertex=d["source_vertex"].astype(np.int64),
+            fp_offset=d["fp_offset"].astype(np.float64), regions=regions, loops=loops, tri_uv=d["tri_uv"], source_vertex=d["source_vertex"].astype(np.int64),
             full_index=np.arange(V), **common)
     keep = d["track_vertices"].astype(np.int64)
     remap = -np.ones(V, np.int64)
@@ -280,5 +283,6 @@ def _assemble(d: dict, resolution: str) -> HeadModel:
         jaw_chains=tuple(tchains), silhouette_candidates=sub_set(d["silhouette_candidates"]),
         artificial_contour=sub_set(d["artificial_contour"]),
         fp_vertices=sub(d["fp_vertices"], "feature point"), fp_bary=d["fp_bary"].astype(np.float64),
-        fp_offset=d["fp_offset"].astype(np.float64), loops={k: sub_set(v) for k, v in loops.items()}, tri_uv=None,
+        fp_offset=d["fp_offset"].astype(np.float64),
+        regions={k: sub_set(v) for k, v in regions.items()}, loops={k: sub_set(v) for k, v in loops.items()}, tri_uv=None,
         source_vertex=d["source_vertex"][keep].astype(np.int64), full_index=keep, **common)

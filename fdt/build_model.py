@@ -340,7 +340,7 @@ class Builder:
         fp["3.7"] = vertex_point(tris, int(eu[-1]))
         fp["3.11"] = vertex_point(tris, int(eu[0]))
         # outer lips (group 8) from the MPFB2 lips mask
-        lips = self.sample_mask("mpfb_lips.jpg") > 127
+        lips = self.sample_mask("mpfb_lips.jpg") > 64  # the mask border is soft; 25 % keeps its outer half
         lipv = np.nonzero(lips)[0]
         lm = lipv[np.abs(v[lipv, 0]) < 1e-6]
         fp["8.1"] = vertex_point(tris, int(lm[np.argmax(v[lm, 1])]))
@@ -406,12 +406,17 @@ class Builder:
         return int(p[0][np.argmax(p[1])])
 
     def sample_mask(self, name: str) -> np.ndarray:
+        """A UV mask sampled at each vertex: the MINIMUM over the triangle corners that use the vertex (a
+        vertex on a UV seam has several UVs; a corner on the far side of the seam must not make it a lip)."""
         img = self.src.texture(name)
         H, W = img.shape
-        uv = self.vertex_uv
+        uv = self.tri_uv.reshape(-1, 2)
         u = np.clip(np.round(uv[:, 0] * W).astype(int), 0, W - 1)
         vv = np.clip(np.round((1 - uv[:, 1]) * H).astype(int), 0, H - 1)
-        return img[vv, u]
+        vals = img[vv, u].astype(np.int64)
+        out = np.full(len(self.mean), 255, np.int64)
+        np.minimum.at(out, self.tris.reshape(-1), vals)
+        return out
 
     def landmarks(self, fp):
         """68 iBUG points. Inner points 17-67: (triangle, barycentric). Jaw 0-16: candidate chains."""
@@ -465,6 +470,8 @@ class Builder:
             sel = np.nonzero((np.abs(v[:, 0] - x0) < 3) & (v[:, 1] > 5) & (v[:, 1] < 40) & (v[:, 2] > -20))[0]
             if d[sel].max() > 0:
                 lv[i], lb[i] = vertex_point(tris, int(sel[np.argmax(d[sel])]))
+        # brow region (for painting and checks): where the brow-ridge target moves the skin > 50 % of its max
+        self.brow_vertices = np.nonzero((d > 0.5 * d.max()) | (d[self.mirror] > 0.5 * d.max()))[0]
         y_brow = v[lv[21][np.argmax(lb[21])], 1]
         tip = v[self.fp_vertex(fp["9.3"])]
         y_lid = v[self.fp_vertex(fp["3.1"]), 1]
@@ -574,7 +581,7 @@ class Builder:
         openings = np.zeros(len(v), bool)
         for k in ("mouth", "eye_l", "eye_r"):
             openings[mo.grow(self.loops[k], nb, 1)] = True
-        ok = ~openings & ~scalp & ~np.isin(np.arange(len(v)), mo.grow(self.loops["neck"], nb, 1))
+        ok = ~openings & ~scalp & ~ears & ~np.isin(np.arange(len(v)), mo.grow(self.loops["neck"], nb, 1))
         self.jaw_chains = []
         for j in range(17):
             a = self.lm_vertices[j][np.argmax(self.lm_bary[j])]
@@ -648,6 +655,8 @@ class Builder:
             "track_triangles": self.track_triangles.astype(np.int32),
             "helper_names": np.array(list(self.helper)),
             "ear_vertices": self.ear_vertices.astype(np.int32),
+            "lip_vertices": np.union1d(self.lip_vertices, self.mirror[self.lip_vertices]).astype(np.int32),
+            "brow_vertices": self.brow_vertices.astype(np.int32),
         }
         for k in ("neck", "mouth", "eye_l", "eye_r"):
             out[f"loop_{k}"] = self.loops[k].astype(np.int32)
