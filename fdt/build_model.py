@@ -582,14 +582,21 @@ class Builder:
         for k in ("mouth", "eye_l", "eye_r"):
             openings[mo.grow(self.loops[k], nb, 1)] = True
         ok = ~openings & ~scalp & ~ears & ~np.isin(np.arange(len(v)), mo.grow(self.loops["neck"], nb, 1))
+        nose_wing = np.concatenate([self.fp["9.1"][0], self.fp["9.2"][0]])
+        feature = np.unique(np.concatenate([self.lip_vertices, self.mirror[self.lip_vertices], self.loops["eye_l"],
+                                            self.loops["eye_r"], self.loops["mouth"], nose_wing]))
         self.jaw_chains = []
         for j in range(17):
             a = self.lm_vertices[j][np.argmax(self.lm_bary[j])]
             p = v[a]
             if j <= 4 or j >= 12:
                 same_side = np.sign(v[:, 0]) == np.sign(p[0])
+                # stay lateral of the eyes, nose wings and lips at this height (+5 mm): their side walls also
+                # have normals perpendicular to the view and would be picked by a normal-based criterion
+                near = np.abs(v[feature, 1] - p[1]) < 8.0
+                x_min = max(12.0, float(np.abs(v[feature[near], 0]).max()) + 5.0 if near.any() else 12.0)
                 sel = ok & same_side & (np.abs(v[:, 1] - p[1]) < 3.0) & (v[:, 2] >= p[2] - 10) & \
-                    (v[:, 2] <= p[2] + 90) & (np.abs(v[:, 0]) >= 12)
+                    (v[:, 2] <= p[2] + 90) & (np.abs(v[:, 0]) >= min(x_min, abs(p[0]) - 2.0))
                 order = np.argsort(v[sel, 2])
             else:
                 # chin: a 22 mm ball around the frontal point below the mouth (the outline there moves sideways
