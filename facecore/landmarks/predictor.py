@@ -125,7 +125,7 @@ def _seq_sum0(stack: np.ndarray) -> np.ndarray:
 class _Cascade:
     """Per-cascade arrays laid out for vectorised evaluation."""
 
-    __slots__ = ("T", "S", "F", "i12", "thr", "leaves", "leaf_base", "anchor_xy", "dx", "dy",
+    __slots__ = ("T", "S", "F", "i12", "thr_floor", "leaves", "leaf_base", "anchor_xy", "dx", "dy",
                  "lut", "bitw", "depth", "leaves_flat", "ap", "ones")
 
     def __init__(self, model: ShapeModel, c: int):
@@ -135,7 +135,9 @@ class _Cascade:
         self.T, self.S = T, S
         self.F = model.anchor_idx[c].size
         self.i12 = np.ascontiguousarray(si.reshape(-1, 2).T, dtype=np.intp)  # (2, T*S)
-        self.thr = np.ascontiguousarray(model.split_thresh[c].reshape(-1), dtype=np.float32)
+        thr = model.split_thresh[c].reshape(-1).astype(np.float64)
+        # pixel differences are integers in [-255, 255]: d > thr  <=>  d > floor(thr)
+        self.thr_floor = np.clip(np.floor(thr), -512, 512).astype(np.int16)
         self.leaves = np.ascontiguousarray(model.leaf_values[c].reshape(T * (S + 1), 2 * P))
         self.leaves_flat = self.leaves.reshape(-1)
         self.leaf_base = np.arange(T, dtype=np.int32) * (S + 1)
@@ -395,10 +397,11 @@ class ShapePredictor:
                 feat = (px.sum(axis=2) // 3) * inside
             else:
                 feat = flat.take(idx) * inside
-            feat = feat.astype(np.float32)
-            # all splits of all trees: go left where f[idx1] - f[idx2] > thresh
+            feat = feat.astype(np.int16)
+            # all splits of all trees: go left where f[idx1] - f[idx2] > thresh; the intensities
+            # are integers, so this is exactly f[idx1] - f[idx2] > floor(thresh), in int16
             fp = feat.take(cas.i12, axis=1)  # (K, 2, T*S)
-            bits = (fp[:, 0] - fp[:, 1]) > cas.thr  # (K, T*S)
+            bits = (fp[:, 0] - fp[:, 1]) > cas.thr_floor  # (K, T*S)
             T, S = cas.T, cas.S
             if cas.lut is not None:
                 code = bits.reshape(K * T, S).astype(np.float32) @ cas.bitw  # exact integers
