@@ -222,7 +222,10 @@ def _read(path: str) -> dict:
     if not p.exists():
         raise FileNotFoundError(f"{p}: FDT missing; build it with `python -m fdt.build_fdt`")
     with np.load(p, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+        data = {k: z[k] for k in z.files}
+    for a in data.values():
+        a.setflags(write=False)  # shared between load() calls
+    return data
 
 
 def load(path: str | Path | None = None) -> FDT:

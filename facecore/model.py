@@ -191,6 +191,8 @@ def _read(path: str) -> dict:
         raise ModelError(f"{p}: head model missing; build it with `python -m fdt.build_model`")
     with np.load(p, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
+    for a in data.values():
+        a.setflags(write=False)  # shared between load() calls
     if int(np.asarray(data.get("format_version", -1)).reshape(-1)[0]) != 1:
         raise ModelError(f"{p}: unsupported format_version {data.get('format_version')}")
     return data
@@ -198,7 +200,8 @@ def _read(path: str) -> dict:
 
 def load(resolution: str = "full", path: str | Path | None = None) -> HeadModel:
     """Load the packaged head model. ``resolution``: "full" (3,260 skin vertices) or "tracking" (decimated
-    subset, see ``fdt/README.md``). Returned arrays are read-only views shared between calls."""
+    subset, see ``fdt/README.md``). The bases are read-only arrays shared between calls; ``mean`` is a
+    private float64 copy."""
     if resolution not in RESOLUTIONS:
         raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
     d = _read(str(path or MODEL_FILE))
