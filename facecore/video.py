@@ -23,6 +23,9 @@ decodes them: after a full pass ``clip.frames_read`` is the true count, and ``co
 decodes the whole file to get it without converting pixels. Use those, not ``frame_count``, when
 the exact number matters.
 
+**Size** is that of the decoded frames: for clips with rotation metadata (phones) FFmpeg rotates
+the frames and ``size`` follows; a resolution change in mid-stream raises :class:`VideoError`.
+
 **Errors.** A missing path raises ``FileNotFoundError``; a file OpenCV cannot open, a file that
 decodes to zero frames, and (with ``strict=True``, the default) a stream that ends well before the
 frame count its container declares (truncated or corrupt data) raise :class:`VideoError`. Every
@@ -106,6 +109,9 @@ class Video:
         h = int(round(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         fps = float(self._cap.get(cv2.CAP_PROP_FPS))
         n = self._cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        rot = self._cap.get(cv2.CAP_PROP_ORIENTATION_META)
+        if math.isfinite(rot) and int(round(rot)) % 180 == 90 and self._cap.get(cv2.CAP_PROP_ORIENTATION_AUTO):
+            w, h = h, w  # frames come out rotated by FFmpeg; report their size
         self._size = (w, h)
         self._fps = fps if math.isfinite(fps) and fps > 0 else float("nan")
         self._declared = int(n) if math.isfinite(n) and n > 0 else 0
@@ -183,6 +189,16 @@ class Video:
         if image.dtype != np.uint8:
             raise VideoError(f"{self.path}: frame {self._pos} decoded as {image.dtype}, expected uint8",
                              self.path, self._pos)
+        if (image.shape[1], image.shape[0]) != self._size:
+            if self._frames_read == 0 and (image.shape[0], image.shape[1]) == self._size:
+                # Rotation metadata (phone clips): FFmpeg rotates the frames, the header keeps the
+                # stored size. The decoded frames are the truth.
+                self._size = (image.shape[1], image.shape[0])
+            else:
+                raise VideoError(
+                    f"{self.path}: frame {self._pos} is {image.shape[1]}x{image.shape[0]} but the video "
+                    f"is {self._size[0]}x{self._size[1]} (resolution change mid-stream is not supported)",
+                    self.path, self._pos)
         frame = Frame(self._pos, self._time(self._pos), image)
         self._pos += 1
         self._frames_read = max(self._frames_read, self._pos)
