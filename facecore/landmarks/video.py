@@ -13,12 +13,16 @@ detector on the same frame:
 * more than ``max_outside`` (default 25 %) of the landmarks outside the image;
 * the landmarks' extent smaller than ``min_size`` pixels;
 * shape implausible: after removing the least-squares similarity to the model's mean shape, the
-  RMS residual exceeds ``max_residual`` (default 0.3 of the mean shape's RMS radius; frontal faces with
-  expressions stay well below, a diverged cascade does not);
+  RMS residual exceeds ``max_residual`` (default 0.45 of the mean shape's RMS radius; predictions on
+  cap12 stay below 0.26, the human annotation of the 3/4 view in breakingbad.jpg is at 0.37, a
+  scrambled shape is far above);
 * scale jump: the similarity scale changed by more than a factor ``max_scale_jump`` (1.5) from the
   previous frame;
 * no texture: the grey-level standard deviation inside the box is below ``min_contrast`` (4 grey
   levels; a cascade run on a blank or covered frame still returns a plausible mean-like shape).
+
+Limitation: a cascade that converged onto a plausible face shape at the wrong place passes these
+tests; ``redetect_every`` re-runs the detector periodically to catch that.
 
 Coordinates: pixels, image frame; boxes dlib-style inclusive ``(left, top, right, bottom)`` ints.
 """
@@ -107,7 +111,7 @@ class VideoLandmarker:
     redetect_every: int = 0
     max_outside: float = 0.25
     min_size: float = 12.0
-    max_residual: float = 0.3
+    max_residual: float = 0.45
     max_scale_jump: float = 1.5
     min_contrast: float = 4.0
     _prev: np.ndarray | None = field(default=None, init=False, repr=False)
