@@ -107,3 +107,18 @@ def test_real_model_key_round_trip(key):
     mirror = arkit.mirror_names([key])[0]
     if mirror != key:
         assert w[mirror] < 0.2
+
+
+@pytest.mark.slow
+def test_table_matches_the_current_model_and_fdt():
+    """The committed table was built from the packaged model and FDT (rebuild after changing them)."""
+    pytest.importorskip("facecore.fdt", reason="facecore.fdt (the FAP table) is not in this build")
+    from fdt import arkit_build
+
+    fresh = arkit_build.build()
+    doc = arkit.load_map()
+    assert fresh["fap_ids"] == doc["fap_ids"], "run python -m fdt.arkit_build"
+    for key, sig in doc["signatures"].items():
+        diff = np.abs(np.asarray(fresh["signatures"][key]) - np.asarray(sig)).max()
+        assert diff <= 2.0, f"{key}: signature changed by {diff:.1f} FAP units; run python -m fdt.arkit_build"
+    assert fresh["rules"] == doc["rules"]

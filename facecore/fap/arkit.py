@@ -21,9 +21,9 @@ of a frame's FAPs ``a`` are ::
 
 with ``D`` = 1 / (each FAP's range width), so that every FAP counts by its share of its own range.
 On synthetic mixtures of 4 random keys at random strengths (0.1 mm noise) this recovers the weights
-with about 0.11 RMS error, against about 0.15 for fitting the ARKit shapes to the FAP-implied
+with about 0.12 RMS error, against about 0.15 for fitting the ARKit shapes to the FAP-implied
 displacement on the FDT support instead (the build records both in the table's ``evaluation``;
-the worst keys are mouthLowerDown*, mouthShrugLower, whose FAP signatures overlap the jaw's). Keys whose skin motion is only an eyelid side
+the worst keys are mouthLowerDown* and noseSneer*, whose FAP signatures overlap others'). Keys whose skin motion is only an eyelid side
 effect (the eight ``eyeLook*``) and ``tongueOut`` are not fitted: they come from the eyeball
 rotation FAPs 23-26 and thrust_tongue_tip 45 by the rules of mpeg4_facts §6.2 (``c = clamp(s v /
 V_full, 0, 1)``, V_full = the FDT range end), and are 0 when a clip has no such FAPs.
