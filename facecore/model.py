@@ -281,7 +281,8 @@ def _assemble(d: dict, resolution: str) -> HeadModel:
         tchains.append(r)
     return HeadModel(
         resolution="tracking", mean=d["mean"][keep].astype(np.float64), triangles=d["track_triangles"],
-        id_basis=d["id_basis"][:, keep], exp_basis=d["exp_basis"][:, keep], mirror=mir,
+        id_basis=np.ascontiguousarray(d["id_basis"][:, keep]), exp_basis=np.ascontiguousarray(d["exp_basis"][:, keep]),
+        mirror=mir,
         lm_vertices=sub(d["lm_vertices"], "landmark"), lm_bary=d["lm_bary"].astype(np.float64),
         jaw_chains=tuple(tchains), silhouette_candidates=sub_set(d["silhouette_candidates"]),
         artificial_contour=sub_set(d["artificial_contour"]),
