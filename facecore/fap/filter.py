@@ -10,8 +10,8 @@ Order of operations (:func:`smooth_values`), per channel, values in FAP units:
    with the signal's speed, ``fc = min_cutoff + beta * |dx/dt|``, so that slow drifts and tracking
    jitter are smoothed hard while fast expression changes pass with little lag. To make one setting
    fit every channel, the speed is measured in *channel spans per second*, where a channel's span is
-   the width of its FAP range (FDT ``ranges``) or, without one, a per-unit default (1024 for linear
-   FAPs, 0.35 rad = 35 000 AU for angles).
+   the width of its FAP range (FDT ``ranges``; 1024 without one) for linear FAPs and 0.35 rad =
+   35 000 AU for angles.
 3. **Offset, dead-zone, gain**: ``y = gain * dz(x - offset)`` with the continuous dead zone
    ``dz(u) = sign(u) * max(|u| - dead_zone, 0)`` (small values go to exactly 0 without a jump at
    the edge). Unidirectional FAPs are clamped to >= 0 afterwards.
@@ -38,7 +38,7 @@ DEFAULT_BETA = 8.0
 DEFAULT_D_CUTOFF_HZ = 1.0
 DEFAULT_MIN_CONFIDENCE = 0.35
 LINEAR_SPAN = 1024.0  # FAP units, when no range is known
-ANGLE_SPAN = 35000.0  # AU (0.35 rad), when no range is known
+ANGLE_SPAN = 35000.0  # AU (0.35 rad = 20 deg), the span of every angle channel
 
 
 @dataclass
@@ -154,11 +154,15 @@ def interpolate_untrusted(values: np.ndarray, trusted: np.ndarray) -> np.ndarray
 
 
 def default_spans(fap_numbers, ranges: dict | None = None) -> np.ndarray:
-    """Span (FAP units) of each channel: its range width when ``ranges`` {number: (lo, hi)} has it."""
+    """Span (FAP units) of each channel: a linear FAP's range width when ``ranges`` {number: (lo, hi)}
+    has it, else 1024; angles always 35 000 AU (20 deg: a typical head/eye motion, not the much wider
+    anatomical limit a table may give, which would over-smooth slow head turns)."""
     out = []
     for n in fap_numbers:
         r = (ranges or {}).get(int(n))
-        if r is not None and r[1] - r[0] > 0:
+        if table.info(n).rotation:
+            out.append(ANGLE_SPAN)
+        elif r is not None and r[1] - r[0] > 0:
             out.append(float(r[1] - r[0]))
         else:
             out.append(ANGLE_SPAN if table.info(n).rotation else LINEAR_SPAN)
