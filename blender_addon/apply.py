@@ -47,6 +47,19 @@ def mapping_spec(st) -> str:
     return st.mapping
 
 
+def rig_meshes(scene, armature) -> list:
+    """Meshes of ``scene`` that ``armature`` parents or deforms (Armature modifier)."""
+    out = []
+    for o in scene.objects:
+        if o.type != "MESH":
+            continue
+        parented = o.parent == armature
+        deformed = any(m.type == "ARMATURE" and m.object == armature for m in o.modifiers)
+        if parented or deformed:
+            out.append(o)
+    return out
+
+
 def apply_from_settings(context, st):
     """Apply with the panel's settings. Returns the ``ApplyReport``; raises ValueError with a message."""
     path = input_path(st)
@@ -56,6 +69,8 @@ def apply_from_settings(context, st):
         meshes.append(st.mesh)
     if st.use_selected_meshes:
         meshes += [o for o in context.selected_objects if o.type == "MESH" and o not in meshes]
+    if st.use_rig_meshes and st.armature is not None:
+        meshes += [o for o in rig_meshes(context.scene, st.armature) if o not in meshes]
     meshes = [m for m in meshes if m.data.shape_keys is not None]
     ranges = pipeline.ranges_for(meshes or None)
     m = pipeline.resolve_mapping(mapping_spec(st), ranges)

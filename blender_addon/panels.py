@@ -25,6 +25,8 @@ def draw_settings(layout, context):
         col.prop(st, "head_object")
     col.prop(st, "mesh")
     col.prop(st, "use_selected_meshes")
+    if st.armature is not None:
+        col.prop(st, "use_rig_meshes")
 
     col = layout.column(align=True)
     col.label(text="Mapping")

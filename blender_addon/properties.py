@@ -45,6 +45,9 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
                           description="Mesh with the shape keys (more meshes: select them, see 'Selected meshes')")
     use_selected_meshes: BoolProperty(name="Selected meshes", default=False,
                                       description="Also animate the shape keys of every selected mesh")
+    use_rig_meshes: BoolProperty(name="Meshes of the rig", default=True,
+                                 description="Also animate every mesh with shape keys that the armature deforms "
+                                             "or parents (teeth, tongue, eyelashes of the same character)")
     mapping: EnumProperty(name="Mapping", items=MAPPING_ITEMS, default="fap")
     mapping_path: StringProperty(name="Mapping file", subtype="FILE_PATH", description="Custom JSON mapping")
     smoothing: FloatProperty(name="Smoothing", default=0.0, min=0.0, max=1.0,

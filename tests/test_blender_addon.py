@@ -65,7 +65,7 @@ def test_operators_registered_and_panels_draw(addon):
     for cls in (panels.FACECORE_PT_view3d, panels.FACECORE_PT_clip):
         log = _draw(bpy, cls)
         props = {p for k, p in log if k in ("prop", "prop_search")}
-        assert {"clip", "video_path", "armature", "bone", "mesh", "mapping", "smoothing", "gain",
+        assert {"clip", "video_path", "head_target", "armature", "bone", "mesh", "mapping", "smoothing", "gain",
                 "use_neutral", "use_frame_range"} <= props
         ops = [p for k, p in log if k == "operator"]
         assert ops == ["facecore.track", "facecore.apply", "facecore.create_demo_avatar"]
@@ -110,6 +110,10 @@ def test_demo_avatar_and_apply_operators(addon, tmp_path):
     assert keys["jawOpen"].value == pytest.approx(0.5, abs=1e-5)  # weight 1.0 x gain 0.5
     bpy.context.scene.frame_set(30)  # clip frame 14.5 of 29: interpolated
     assert keys["jawOpen"].value == pytest.approx(0.5 * 14.5 / 29, abs=1e-4)
+    # the rig's other meshes (teeth, tongue) follow by default
+    teeth = bpy.data.objects["facecore_teeth_lower"].data.shape_keys
+    assert teeth.animation_data and teeth.animation_data.action == st.armature.animation_data.action
+    assert teeth.key_blocks["jawOpen"].value == pytest.approx(keys["jawOpen"].value, abs=1e-6)
     st.retime = False
     # a second apply keeps the first action
     assert bpy.ops.facecore.apply() == {"FINISHED"}
