@@ -110,9 +110,13 @@ def sheet_tracking(out: Path):
             img, zb = render(cam, [(m.mean, m.triangles, SKIN)])
             img = np.ascontiguousarray(img[:, :, ::-1])
             p = cam.project(m.mean)
-            for a, b, c in m.triangles:
-                pts = np.round(p[[a, b, c, a], :2]).astype(np.int32)
-                cv2.polylines(img, [pts], False, (90, 90, 90), 1, cv2.LINE_AA) if m is trk else None
+            if m is trk:  # wireframe of the front-facing triangles
+                q = p[m.triangles]
+                facing = ((q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) -
+                          (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])) < 0
+                for a, b, c in m.triangles[facing]:
+                    pts = np.round(p[[a, b, c, a], :2]).astype(np.int32)
+                    cv2.polylines(img, [pts], False, (90, 90, 90), 1, cv2.LINE_AA)
             cv2.putText(img, f"{m.resolution} V={m.n_vertices}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                         (0, 0, 0), 1)
             panels.append(img)
