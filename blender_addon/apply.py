@@ -63,7 +63,8 @@ def rig_meshes(scene, armature) -> list:
 def apply_from_settings(context, st):
     """Apply with the panel's settings. Returns the ``ApplyReport``; raises ValueError with a message."""
     path = input_path(st)
-    info = inputs.load(path)
+    opts = options(st)
+    info = inputs.load(path, neutral=opts.neutral)
     meshes = []
     if st.mesh is not None:
         meshes.append(st.mesh)
@@ -77,7 +78,7 @@ def apply_from_settings(context, st):
     head_mode = st.head_target
     targets = pipeline.find_targets(m, head_mode=head_mode, bone=st.bone or None, armature=st.armature,
                                     meshes=meshes or None, head_object=st.head_object)
-    report, _ev = pipeline.apply_input(info, m, targets, options=options(st), ranges=ranges,
+    report, _ev = pipeline.apply_input(info, m, targets, options=opts, ranges=ranges,
                                        scene_start=st.scene_start, retime=st.retime)
     st.status = report.summary()[len("facecore: "):]
     report.notes = info.notes + targets.notes

@@ -194,7 +194,7 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
     from facecore.retarget import inputs
 
     t0 = time.perf_counter()
-    info = inputs.load(input_path, track_video=track_video)
+    info = inputs.load(input_path, track_video=track_video, neutral=options.neutral if options else None)
     open_avatar(avatar)
     keyed = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.data.shape_keys is not None]
     ranges = ranges_for(keyed)

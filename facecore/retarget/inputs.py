@@ -85,9 +85,10 @@ def clip_from_track_basic(track, name: str = ""):
                    arkit=arkit, arkit_names=names)
 
 
-def from_track(track, path: str = "", notes: list | None = None):
+def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[int, int] | None = None):
     """``FapClip`` for a ``Track``: the FAP estimator's when available, else ``clip_from_track_basic``.
-    The ARKit weights are the track's own ARKit expression coefficients either way."""
+    The ARKit weights are the track's own ARKit expression coefficients either way. ``neutral``: input
+    frame range (inclusive) the estimator calibrates the neutral face on (default: its own choice)."""
     notes = notes if notes is not None else []
     basic = clip_from_track_basic(track, name=Path(path).stem if path else "")
     try:
@@ -97,7 +98,8 @@ def from_track(track, path: str = "", notes: list | None = None):
                      "weights only")
         return basic
     try:
-        clip, _report = est.estimate(track, name=str(path) or None)
+        opts = est.EstimateOptions(neutral=tuple(neutral)) if neutral is not None else None
+        clip, _report = est.estimate(track, options=opts, name=str(path) or None)
     except (ValueError, RuntimeError, ImportError, OSError) as exc:
         notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and ARKit weights only")
         return basic
@@ -106,8 +108,9 @@ def from_track(track, path: str = "", notes: list | None = None):
     return clip
 
 
-def load(path, track_video=None) -> InputInfo:
-    """Load ``path`` (clip or TRACK.npz). A video needs ``track_video(path) -> Track`` (the tracker)."""
+def load(path, track_video=None, neutral: tuple[int, int] | None = None) -> InputInfo:
+    """Load ``path`` (clip or TRACK.npz). A video needs ``track_video(path) -> Track`` (the tracker).
+    ``neutral``: frame range of a neutral expression, used by the FAP estimator for tracks."""
     p = Path(path)
     kind = kind_of(p)
     if not p.is_file():
@@ -140,13 +143,13 @@ def load(path, track_video=None) -> InputInfo:
             raise InputError(str(exc)) from exc
         if track.n_frames == 0:
             raise InputError(f"{p}: the track has no frames")
-        clip = from_track(track, str(p), notes)
+        clip = from_track(track, str(p), notes, neutral)
         return InputInfo(str(p), kind, clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
                          track=track, notes=notes)
     if track_video is None:
         raise InputError(f"{p}: tracking a video is not available in this build (facecore.track); "
                          "give a TRACK.npz or a .fap clip")
     track = track_video(p)
-    clip = from_track(track, str(p), notes)
+    clip = from_track(track, str(p), notes, neutral)
     return InputInfo(str(p), "video", clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
                      track=track, notes=notes)
