@@ -140,6 +140,11 @@ def save(clip: FapClip, path: str | Path, min_confidence: float = 0.35, **kw) ->
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), render(clip, min_confidence, **kw)):
+    img = render(clip, min_confidence, **kw)
+    try:
+        ok = cv2.imwrite(str(path), img)
+    except cv2.error:
+        ok = False
+    if not ok:
         raise OSError(f"{path}: could not write the plot (unsupported extension or unwritable path)")
     return path
