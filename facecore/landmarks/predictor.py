@@ -382,8 +382,7 @@ class ShapePredictor:
             p += M[:, :, 1:2] * cas.dy
             p += cur.take(cas.anchor_xy, axis=1)  # (K, 2, F)
             # to the image in double, then dlib's float->int point conversion floor(v + 0.5)
-            q = p.astype(np.float64)
-            q *= scale
+            q = np.multiply(p, scale)  # float32 * float64 -> float64, exact for integer boxes
             q += offset
             np.floor(q, out=q)
             qi = q.astype(np.intp)
