@@ -126,6 +126,26 @@ class HeadModel:
         return rng.standard_normal(k) * self.id_sigma[:k] * scale
 
     # --------------------------------------------------------------------------- correspondences
+    @property
+    def landmarks(self) -> "Landmarks":
+        """The 68-point definition as one object (same arrays as ``lm_vertices``/``lm_bary``/``jaw_chains``)."""
+        return Landmarks(self.lm_vertices, self.lm_bary, self.jaw_chains, self.lm_vertices[17:], self.lm_bary[17:])
+
+    @property
+    def feature_points(self) -> dict:
+        """MPEG-4 feature points: name -> (vertex ids (3,), barycentric weights (3,), offset (3,) mm)."""
+        return {n: (self.fp_vertices[i], self.fp_bary[i], self.fp_offset[i]) for i, n in enumerate(self.fp_names)}
+
+    @property
+    def uv(self) -> np.ndarray | None:
+        """(V,2) hm08 texture coordinates per vertex (one of the corners' UVs for vertices on a UV seam; use
+        ``tri_uv`` for exact per-corner UVs). Full resolution only (None at tracking resolution)."""
+        if self.tri_uv is None:
+            return None
+        out = np.zeros((self.n_vertices, 2), np.float32)
+        out[self.triangles.reshape(-1)] = self.tri_uv.reshape(-1, 2)
+        return out
+
     def landmarks_3d(self, shape: np.ndarray | None = None) -> np.ndarray:
         """The 68 iBUG landmarks (68,3) mm for the FRONTAL default (jaw = first vertex of each chain)."""
         return barycentric(self.mean if shape is None else shape, self.lm_vertices, self.lm_bary)
@@ -174,6 +194,18 @@ class HeadModel:
 
     def fp(self, name: str, shape: np.ndarray | None = None) -> np.ndarray:
         return self.fp_positions(shape, [name])[0]
+
+
+@dataclass(frozen=True, eq=False)
+class Landmarks:
+    """iBUG-68 correspondences: ``vertices``/``bary`` (68,3) frontal default for all 68, ``jaw_chains`` the 17
+    pose-dependent candidate chains, ``fixed_tri``/``fixed_bary`` (51,3) the fixed inner points 17..67."""
+
+    vertices: np.ndarray
+    bary: np.ndarray
+    jaw_chains: tuple
+    fixed_tri: np.ndarray
+    fixed_bary: np.ndarray
 
 
 def _normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:

@@ -250,3 +250,18 @@ def test_bad_resolution_and_missing_file(tmp_path):
         fm.load("coarse")
     with pytest.raises(fm.ModelError, match="build_model"):
         fm.load(path=tmp_path / "nope.npz")
+
+
+def test_convenience_views(m, t):
+    uv = m.uv
+    assert uv.shape == (m.n_vertices, 2) and uv.min() >= 0 and uv.max() <= 1
+    assert t.uv is None
+    fp = m.feature_points
+    name = "8.3"
+    vids, bary, off = fp[name]
+    assert np.allclose((m.mean[vids] * bary[:, None]).sum(0) + off, m.fp(name))
+    lm = m.landmarks
+    assert np.array_equal(lm.fixed_tri, m.lm_vertices[17:]) and len(lm.jaw_chains) == 17
+    # the bases are shared read-only arrays
+    with pytest.raises(ValueError):
+        m.id_basis[0, 0, 0] = 1.0
