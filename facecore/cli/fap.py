@@ -149,6 +149,12 @@ def run(args) -> int:
         print(f"neutral: {n.describe(track.frame)}; FAPU0 (mm): {f0}")
         print(f"{len(rep.fap_numbers)} FAPs by least squares + head rotation 48-50; smoothing "
               f"{'on' if smooth.enabled else 'off'}")
+        sat = sorted(((fr, n) for n, fr in rep.at_bound.items() if fr >= 0.02), reverse=True)
+        if sat:
+            from facecore.fap import table
+
+            print("at a range end (the FDT range may be too narrow for this performer): " + ", ".join(
+                f"{n} {table.info(n).name} {100 * fr:.0f} %" for fr, n in sat[:6]))
         for p in written:
             print(f"wrote {p}")
     sys.stdout.flush()

@@ -57,6 +57,7 @@ class EstimateReport:
     solved_frames: int
     untrusted_frames: int
     fapu0_mean: dict
+    at_bound: dict = field(default_factory=dict)  # FAP -> fraction of solved frames at a range end (> 0 only)
 
 
 def relative_rotation_au(quaternions: np.ndarray, q_neutral: np.ndarray) -> np.ndarray:
@@ -192,9 +193,15 @@ def estimate(track, model=None, fdt=None, options: EstimateOptions | None = None
 
         clip.arkit = arkit.from_faps(clip)
         clip.arkit_names = list(arkit.NAMES)
+    at_bound = {}
+    if trusted.any():
+        s_ok = sol[trusted]
+        # a bound that is not 0 (a unidirectional FAP resting at 0 is not saturated)
+        hit = ((s_ok <= est.lo) & (est.lo != 0)) | ((s_ok >= est.hi) & (est.hi != 0))
+        at_bound = {n: float(fr) for n, fr in zip(est.fap_numbers, hit.mean(axis=0)) if fr > 0}
     report = EstimateReport(neutral=neutral, fap_numbers=est.fap_numbers, unobservable=est.unobservable,
                             solved_frames=int(trusted.sum()), untrusted_frames=int(F - trusted.sum()),
-                            fapu0_mean=est.fapu0_mean)
+                            fapu0_mean=est.fapu0_mean, at_bound=at_bound)
     return clip, report
 
 
