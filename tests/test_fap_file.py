@@ -229,3 +229,16 @@ def test_malformed_csv_and_json_name_the_line(tmp_path):
     p.write_text('{"format": "facecore-fap",\n "fps": }')
     with pytest.raises(FapFileError, match=r"j.json:2: invalid JSON"):
         fapfile.read_json(p)
+
+
+def test_json_with_inconsistent_lengths(tmp_path):
+    doc = fapfile.to_json_dict(random_clip(np.random.default_rng(4), n=5))
+    doc["confidence"] = doc["confidence"][:3]
+    with pytest.raises(FapFileError, match="'confidence' has 3 values for 5 frames"):
+        fapfile.from_json_dict(doc, "j.json")
+    doc = fapfile.to_json_dict(random_clip(np.random.default_rng(4), n=5))
+    doc["values"]["open_jaw"] = [1, 2]
+    with pytest.raises(FapFileError, match="open_jaw"):
+        fapfile.from_json_dict(doc, "j.json")
+    with pytest.raises(FapFileError, match="not a facecore-fap"):
+        fapfile.from_json_dict([1, 2], "j.json")

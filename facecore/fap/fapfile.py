@@ -410,6 +410,8 @@ def from_json_dict(doc, path: str = "<json>") -> FapClip:
                     values[i, k] = float(v)
                     mask[i, k] = True
         conf = np.asarray([np.nan if c is None else c for c in doc.get("confidence", [1.0] * n)], dtype=float)
+        if conf.shape != (n,):
+            raise FapFileError(f"{path}: 'confidence' has {conf.size} values for {n} frames")
         arkit, names = None, []
         if "arkit" in doc:
             names = list(doc["arkit"]["names"])
