@@ -27,3 +27,25 @@ def quiet_stdout():
         os.dup2(saved, fd)
         os.close(saved)
         os.close(devnull)
+
+
+@contextlib.contextmanager
+def quiet_stderr():
+    """Silence C-level stderr (Workbench's headless "EGL Error ... EGL_BAD_MATCH" lines, which do not
+    affect the render). Python exceptions still propagate; a no-op when stderr has no descriptor."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, ValueError, OSError):
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)

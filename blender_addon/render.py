@@ -7,7 +7,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from .console import quiet_stdout
+from .console import quiet_stderr, quiet_stdout
 
 
 def setup(scene, width: int = 320, height: int = 240, engine: str = "BLENDER_WORKBENCH"):
@@ -39,7 +39,7 @@ def render_frames(scene, frames, out_dir, prefix: str = "avatar") -> list[Path]:
         scene.frame_set(int(f))
         p = out_dir / f"{prefix}_{int(f):04d}.png"
         scene.render.filepath = str(p)
-        with quiet_stdout():
+        with quiet_stdout(), quiet_stderr():
             bpy.ops.render.render(write_still=True, scene=scene.name)
         paths.append(p)
     return paths
