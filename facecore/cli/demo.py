@@ -15,7 +15,6 @@ motion instead of tracking, to exercise the Blender side alone).
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -73,10 +72,11 @@ def _track(video: Path, out: Path, focal, ledger, frames=None) -> bool:
         cmd += ["--end", str(int(frames))]
     print(f"demo: tracking {video.name} (facecore track) ...", flush=True)
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
-    if proc.returncode != 0:
-        tail = (proc.stderr.strip().splitlines() or ["?"])[-1]
-        ledger["missing"].append(f"tracking failed: {tail}")
+    from facecore.cli.retarget import run_tracker
+
+    rc, msg = run_tracker(cmd)
+    if rc != 0:
+        ledger["missing"].append(f"tracking failed: {msg}")
         return False
     ledger["produced"].append(f"track: {out} ({time.perf_counter() - t0:.1f} s)")
     return True

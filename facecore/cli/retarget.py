@@ -54,6 +54,21 @@ def options_from_args(args):
                    frame_range=tuple(args.frames) if args.frames else None)
 
 
+def run_tracker(cmd: list[str]) -> tuple[int, str]:
+    """Run a ``facecore track`` command, streaming its progress bar to stderr. Returns
+    ``(exit code, last message line)`` (the ``facecore track: error:`` prefix removed)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1)
+    tail = ""
+    for chunk in iter(lambda: proc.stderr.read(256), ""):
+        sys.stderr.write(chunk)
+        sys.stderr.flush()
+        tail = (tail + chunk)[-4000:]
+    rc = proc.wait()
+    lines = [ln.strip() for ln in tail.replace("\r", "\n").splitlines() if ln.strip()]
+    msg = lines[-1] if lines else "(no message)"
+    return rc, msg.split("facecore track: error: ", 1)[-1]
+
+
 def video_tracker(cache_path: Path, extra: list[str] | None = None):
     """``track_video(path) -> Track`` running ``facecore track`` in a subprocess, cached at ``cache_path``
     (reused while it is newer than the video and was made with the same ``extra`` tracker arguments)."""
@@ -75,18 +90,9 @@ def video_tracker(cache_path: Path, extra: list[str] | None = None):
             raise UserError(f"{video}: tracking is not available in this build (no 'facecore track'); "
                             "give a TRACK.npz or a .fap clip") from None
         cache_path.parent.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.Popen([sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path),
-                                 *(extra or [])],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1)
-        tail = ""
-        for chunk in iter(lambda: proc.stderr.read(256), ""):  # show the tracker's progress bar
-            sys.stderr.write(chunk)
-            sys.stderr.flush()
-            tail = (tail + chunk)[-4000:]
-        if proc.wait() != 0:
-            lines = [ln.strip() for ln in tail.replace("\r", "\n").splitlines() if ln.strip()]
-            msg = lines[-1] if lines else "(no message)"
-            msg = msg.split("facecore track: error: ", 1)[-1]
+        cmd = [sys.executable, "-m", "facecore", "track", str(video), "-o", str(cache_path), *(extra or [])]
+        rc, msg = run_tracker(cmd)
+        if rc != 0:
             raise UserError(f"{video}: tracking failed: {msg}")
         track = Track.load(cache_path)
         track.meta = {**track.meta, "facecore_retarget_track_args": list(extra or [])}
