@@ -7,6 +7,8 @@ Figures (all peers measured in the same run, same images, same boxes):
   - "interleaved": each face predicted once by facecore then once by dlib, several passes over all
     faces; per face the median over passes (caches see a different face each call, as in a video);
   - "same face repeated": 200 calls in a row on one face (the best case for both);
+  each in wall time and in process CPU time (``time.process_time``: less disturbed when other jobs
+  share the 2 cores);
 * per-face time of ``predict_many`` on the 3 faces of einstein.jpg (batched) vs dlib one by one;
 * exact agreement: faces whose 68 integer points all equal dlib's;
 * Haar detection time per 640x480 frame (alt2, facecore.landmarks.detect), peer: dlib's HOG
@@ -93,36 +95,50 @@ def run(ctx):
     # -- prediction time ---------------------------------------------------------------------
     faces = _faces(ctx, sp, detector, 20 if quick else 60)
     passes = 3 if quick else 7
-    ours = [[] for _ in faces]
-    theirs = [[] for _ in faces]
-    for k, (img, box) in enumerate(faces):  # warm-up
+    for img, box in faces:  # warm-up
         sp.predict(img, box)
         _dlib_pts(dsp, img, box)
     rect = [dlib.rectangle(*[int(v) for v in b]) for _, b in faces]
-    pc = time.perf_counter
+    # wall time and process CPU time (the box is shared: CPU time is less disturbed by others)
+    clocks = (("wall", time.perf_counter), ("cpu", time.process_time))
+    ours = {c: [[] for _ in faces] for c, _ in clocks}
+    theirs = {c: [[] for _ in faces] for c, _ in clocks}
     for _ in range(passes):
         for k, (img, box) in enumerate(faces):
-            t0 = pc()
-            sp.predict(img, box)
-            t1 = pc()
-            dsp(img, rect[k])
-            t2 = pc()
-            ours[k].append(t1 - t0)
-            theirs[k].append(t2 - t1)
-    med_o = statistics.median(statistics.median(x) for x in ours) * 1e3
-    med_d = statistics.median(statistics.median(x) for x in theirs) * 1e3
-    rows.append({"figure": "predict one face, interleaved (facecore exact)", "value": med_o,
-                 "unit": "ms/face", "peer": f"dlib {dlib.__version__} shape_predictor",
-                 "peer_value": med_d,
-                 "note": f"{len(faces)} faces (5 images + cap12 frames), {passes} passes, "
-                         "median over faces of the per-face median"})
+            for c, clk in clocks:
+                t0 = clk()
+                sp.predict(img, box)
+                t1 = clk()
+                dsp(img, rect[k])
+                t2 = clk()
+                ours[c][k].append(t1 - t0)
+                theirs[c][k].append(t2 - t1)
+    for c, _ in clocks:
+        med_o = statistics.median(statistics.median(x) for x in ours[c]) * 1e3
+        med_d = statistics.median(statistics.median(x) for x in theirs[c]) * 1e3
+        rows.append({"figure": f"predict one face, interleaved, {c} time (facecore exact)",
+                     "value": med_o, "unit": "ms/face",
+                     "peer": f"dlib {dlib.__version__} shape_predictor", "peer_value": med_d,
+                     "note": f"{len(faces)} faces (5 images + cap12 frames), {passes} passes, "
+                             "median over faces of the per-face median"})
     img, box = faces[1]
     n_rep = 60 if quick else 200
-    t_o = ctx.timeit(lambda: sp.predict(img, box), repeat=n_rep)
-    t_d = ctx.timeit(lambda: dsp(img, rect[1]), repeat=n_rep)
-    rows.append({"figure": "predict one face, same face repeated (facecore exact)",
-                 "value": t_o * 1e3, "unit": "ms/face", "peer": "dlib shape_predictor",
-                 "peer_value": t_d * 1e3, "note": f"lenna, {n_rep} calls, median"})
+    for c, clk in clocks:
+        to, td = [], []
+        for _ in range(n_rep):
+            t0 = clk()
+            sp.predict(img, box)
+            t1 = clk()
+            to.append(t1 - t0)
+        for _ in range(n_rep):
+            t0 = clk()
+            dsp(img, rect[1])
+            t1 = clk()
+            td.append(t1 - t0)
+        rows.append({"figure": f"predict one face, same face repeated, {c} time (facecore exact)",
+                     "value": statistics.median(to) * 1e3, "unit": "ms/face",
+                     "peer": "dlib shape_predictor", "peer_value": statistics.median(td) * 1e3,
+                     "note": f"lenna, {n_rep} calls in a row each, median"})
     ein = np.ascontiguousarray(cv2.imread(str(ctx.sample("einstein")))[:, :, ::-1])
     eboxes = [d.box for d in detector.detect(ein[:, :, ::-1].copy())]
     if len(eboxes) >= 2:
