@@ -114,6 +114,9 @@ def _load_csr_matvecs():
 
 _CSR_MATVECS = _load_csr_matvecs()
 
+# ShapePredictor.load() instances by (file, size, mtime): predictors are immutable, share them
+_INSTANCES: dict = {}
+
 
 def _seq_sum0(stack: np.ndarray) -> np.ndarray:
     """Column sums of ``stack`` (rows, ...) in float32, adding the rows strictly in order."""
@@ -253,11 +256,22 @@ class ShapePredictor:
         """Load a model: ``path`` if given, else :func:`default_model_path`.
 
         The first load parses the dlib file (a few seconds for the 100 MB 68-point model) and
-        caches it under ``facecore.paths.cache_dir("landmarks")``; later loads take ~0.2 s.
+        caches it under ``facecore.paths.cache_dir("landmarks")``; later loads take ~0.2 s, and
+        within one process the same (unchanged) file returns the same, immutable instance.
         Raises ``FileNotFoundError`` or :class:`ModelFormatError`.
         """
         p = Path(path) if path is not None else default_model_path()
-        return cls(load_model(p, cache=cache), source=p)
+        try:
+            st = p.stat()
+            key = (str(p.resolve()), st.st_size, st.st_mtime_ns, cls)
+        except OSError:
+            key = None
+        if key is not None and key in _INSTANCES:
+            return _INSTANCES[key]
+        inst = cls(load_model(p, cache=cache), source=p)
+        if key is not None:
+            _INSTANCES[key] = inst
+        return inst
 
     # ------------------------------------------------------------------------------------
     def predict(self, image: np.ndarray, box, mode: str = "exact") -> np.ndarray:
