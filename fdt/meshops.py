@@ -87,9 +87,12 @@ def vertex_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
 
 
 def closest_point_on_triangles(p: np.ndarray, v: np.ndarray, tris: np.ndarray) -> tuple[int, np.ndarray, float]:
-    """Closest point to ``p`` on the mesh: (triangle index, barycentric (3,), distance)."""
+    """Closest point to ``p`` on the mesh: (triangle index, barycentric (3,), distance).
+
+    Per triangle: project onto its plane and clamp the barycentric coordinates to the triangle (an upper
+    bound of the exact point-triangle distance near edges; exact when the projection falls inside). Brute force
+    over all triangles: for inspection and benchmarks, not for inner loops."""
     a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
-    # project onto each triangle plane, then clamp by sampling (robust, small meshes only)
     ab, ac, ap = b - a, c - a, p[None] - a
     d00 = np.einsum("ij,ij->i", ab, ab)
     d01 = np.einsum("ij,ij->i", ab, ac)
