@@ -265,3 +265,13 @@ def test_convenience_views(m, t):
     # the bases are shared read-only arrays
     with pytest.raises(ValueError):
         m.id_basis[0, 0, 0] = 1.0
+
+
+@pytest.mark.parametrize("yaw", [-30.0, 0.0, 30.0])
+def test_tracking_jaw_contour_close_to_full(m, t, yaw):
+    a = np.radians(yaw)
+    R = np.diag([1.0, -1.0, -1.0]) @ np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    pf = m.mean[m.jaw_contour(m.mean, R)] @ R.T
+    pt = t.mean[t.jaw_contour(t.mean, R)] @ R.T
+    # in the image plane the coarse chains pick nearly the same outline points
+    assert np.median(np.linalg.norm(pf[:, :2] - pt[:, :2], axis=1)) < 4.0
