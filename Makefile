@@ -17,7 +17,7 @@ demo: setup
 	$(VENV)/bin/facecore demo --out out/demo
 
 test: setup
-	$(PY) -m pytest -q -ra --timeout=900 $(PYTEST_ARGS)
+	$(PY) -m pytest -q -ra --durations=15 --timeout=900 $(PYTEST_ARGS)
 
 # Every test file that does not use bpy, with numpy 2 first on the path (facecore supports 1.26 and 2.x).
 test-numpy2: setup
