@@ -249,6 +249,7 @@ class ShapePredictor:
         self._init_mean = self._init64.mean(axis=0)
         self._init_scale = float(np.sqrt(ss))
         self._cascades = [_Cascade(model, c) for c in range(model.num_cascades)]
+        self._lut_everywhere = all(c.lut is not None and c.T > 1 for c in self._cascades)
 
     # ------------------------------------------------------------------------------------
     @classmethod
@@ -381,6 +382,8 @@ class ShapePredictor:
 
     def _run(self, img: np.ndarray, colour: bool, b: np.ndarray, cur: np.ndarray) -> np.ndarray:
         """The cascade for K faces; ``cur`` (K, 2P) float32 normalised start shapes."""
+        if cur.shape[0] == 1 and _CSR_MATVECS is not None and self._lut_everywhere:
+            return self._run1(img, colour, b[0], cur[0])[None]
         H, W = img.shape[:2]
         K = cur.shape[0]
         flat = img.reshape(-1, 3) if colour else img.reshape(-1)
@@ -433,6 +436,52 @@ class ShapePredictor:
                 stack = cas.leaves.take(rows.T, axis=0)  # (T, K, 2P) float32
                 stack[0] += cur  # cur + leaf_0 (float addition is commutative)
                 cur = _seq_sum0(stack)  # ((cur + leaf_0) + leaf_1) + ... in order
+        return cur
+
+    def _run1(self, img: np.ndarray, colour: bool, box: np.ndarray, cur: np.ndarray) -> np.ndarray:
+        """:meth:`_run` for one face with 1-D arrays (fewer, cheaper NumPy calls; same
+        arithmetic in the same order, so the same result bit for bit)."""
+        H, W = img.shape[:2]
+        flat = img.reshape(-1, 3) if colour else img.reshape(-1)
+        sx = float(box[2] - box[0])
+        sy = float(box[3] - box[1])
+        ox = float(box[0]) + 0.5
+        oy = float(box[1]) + 0.5
+        K4 = self._K4
+        cur = np.array(cur, dtype=np.float32)
+        for cas in self._cascades:
+            m00, m01, m10, m11 = (cur.astype(np.float64) @ K4).astype(np.float32)
+            px = m00 * cas.dx
+            px += m01 * cas.dy
+            py = m10 * cas.dx
+            py += m11 * cas.dy
+            a = cur.take(cas.anchor_xy)
+            px += a[0]
+            py += a[1]
+            qx = np.multiply(px, sx, dtype=np.float64)  # exact: float32 times an integer width
+            qx += ox
+            np.floor(qx, out=qx)
+            qy = np.multiply(py, sy, dtype=np.float64)
+            qy += oy
+            np.floor(qy, out=qy)
+            ix = qx.astype(np.intp)
+            iy = qy.astype(np.intp)
+            inside = (ix.view(np.uintp) < W) & (iy.view(np.uintp) < H)
+            idx = iy * W
+            idx += ix
+            idx *= inside
+            if colour:
+                feat = (flat.take(idx, axis=0).astype(np.int32).sum(axis=1) // 3) * inside
+            else:
+                feat = flat.take(idx) * inside
+            fp = feat.astype(np.int16).take(cas.i12)
+            bits = (fp[0] - fp[1]) > cas.thr_floor
+            code = bits.reshape(cas.T, cas.S).astype(np.float32) @ cas.bitw
+            rows = cas.leaf_base + cas.lut.take(code.astype(np.intp))
+            nxt = cur + cas.leaves[rows[0]]
+            _CSR_MATVECS(1, cas.leaves.shape[0], nxt.size, cas.ap[1], rows[1:],
+                         cas.ones[: cas.T - 1], cas.leaves_flat, nxt)
+            cur = nxt
         return cur
 
     @staticmethod
