@@ -120,6 +120,9 @@ class ShapeModel:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, **arrays)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a cache may be shared
             os.replace(tmp, path)
         except BaseException:
             try:
