@@ -160,6 +160,36 @@ class DeformableModel:
             out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
         return out
 
+    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray) -> "SurfacePoints":
+        """17 pose-dependent jaw landmark surface points, nearly continuous in the pose.
+
+        The candidates of each jaw landmark (``jaw_chains[j]``, a set of vertices, not necessarily ordered) are
+        scored by the signed facing ``s = n . d`` (vertex normal vs. the unit viewing ray ``d`` from the camera,
+        camera frame; 0 on the occluding contour). The landmark is the candidate with the smallest ``|s|``; when
+        the second best lies on the other side of the contour (opposite sign) the point is interpolated on the
+        segment between the two at ``s = 0``, so it slides instead of jumping as the head turns.
+        """
+        n = self.vertex_normals(V)
+        tri = np.empty((17, 3), np.int64)
+        bary = np.zeros((17, 3))
+        for j, chain in enumerate(self.jaw_chains):
+            if len(chain) == 1:
+                tri[j] = chain[0]
+                bary[j, 0] = 1.0
+                continue
+            pc = V[chain] @ R.T + T
+            d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
+            sgn = np.sum((n[chain] @ R.T) * d, axis=1)
+            order = np.argsort(np.abs(sgn))
+            a, b = int(order[0]), int(order[1])
+            if sgn[a] * sgn[b] < 0:
+                t = float(abs(sgn[a]) / (abs(sgn[a]) + abs(sgn[b])))
+            else:
+                t = 0.0
+            tri[j] = [chain[a], chain[b], chain[b]]
+            bary[j, :2] = [1.0 - t, t]
+        return SurfacePoints(tri, bary)
+
     _normals_cache = None
 
 

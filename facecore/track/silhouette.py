@@ -57,6 +57,38 @@ def contour_samples(mm: MeshMap, step_px: float = 6.0):
     return p / mm.scale, nrm, tri
 
 
+def contour_vertices(mm: MeshMap, model: DeformableModel, step_px: float = 2.0):
+    """Outer-contour samples (N, 2) px of the mesh map with their nearest model vertex (N,), restricted to
+    silhouette candidates off the artificial contour."""
+    p, nrm, tri = contour_samples(mm, step_px)
+    ok = tri >= 0
+    p, tri = p[ok], tri[ok]
+    if not len(p):
+        return p, np.zeros(0, np.int64)
+    tv = model.triangles[tri]
+    d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
+    vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
+    allowed = np.zeros(model.n_vertices, bool)
+    allowed[model.silhouette_vertices] = True
+    allowed &= ~model.artificial
+    keep = allowed[vert]
+    return p[keep], vert[keep]
+
+
+def jaw_from_contour(mm: MeshMap, model: DeformableModel, jaw_uv: np.ndarray, max_px: float):
+    """Pose-dependent 3D correspondences of the 17 jaw landmarks ``jaw_uv`` (17, 2) px: the model vertex of the
+    nearest outer-contour sample. Returns ``(vertex ids (17,), found (17,) bool)``; not found when no contour
+    sample lies within ``max_px`` (e.g. the chin of a frontal face is inside the outline, not on it)."""
+    p, vert = contour_vertices(mm, model)
+    out = np.zeros(len(jaw_uv), np.int64)
+    if not len(p):
+        return out, np.zeros(len(jaw_uv), bool)
+    d = np.linalg.norm(p[None, :, :] - np.asarray(jaw_uv, float)[:, None, :], axis=2)
+    k = np.argmin(d, axis=1)
+    out[:] = vert[k]
+    return out, d[np.arange(len(k)), k] <= max_px
+
+
 def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, step_px: float = 6.0,
                      search_px: float = 8.0, min_strength: float = 6.0) -> SilhouetteMatches:
     """Silhouette correspondences in the grey image ``gray`` (H, W) uint8 for the mesh map ``mm``."""

@@ -41,7 +41,7 @@ from .meshmap import render
 from .pose import matrix_to_euler, matrix_to_quat, rotation_angle_deg, solve_pnp
 from .ransac import ransac_pose
 from .robust import unit_px
-from .silhouette import match_silhouette
+from .silhouette import jaw_from_contour, match_silhouette
 
 
 class TrackerError(RuntimeError):
@@ -67,10 +67,11 @@ class TrackerConfig:
     weight_silhouette: float = 0.5
     weight_interest: float = 1.0
     init_max_yaw_deg: float = 25.0
-    init_max_pitch_deg: float = 25.0
+    init_max_pitch_deg: float = 30.0
     init_max_expression: float = 0.6  # largest expression coefficient accepted as "near neutral"
     init_patience: int = 30  # frames to wait for a good first frame before accepting any
     reinit_max_yaw_deg: float = 50.0
+    jaw_from_contour: bool = False  # fit the jaw landmarks to the nearest contour vertex instead of the chains
     min_match_fraction: float = 0.35  # interest/silhouette match rate below which the confidence is scaled down
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
     low_confidence: float = LOW_CONFIDENCE
@@ -175,6 +176,7 @@ class Tracker:
         self.prev_surf = SurfacePoints.concat([])
         self.low_count = 0
         self.keyframes.clear()
+        self._jaw_points = None
 
     @property
     def initialised_once(self) -> bool:
@@ -196,8 +198,7 @@ class Tracker:
         return self.model.shape(neutral=self.neutral, a_exp=self.a_exp if a_exp is None else a_exp)
 
     def _landmark_points(self, V, R, T) -> SurfacePoints:
-        jaw = self.model.jaw_vertices(V, R, T)
-        return SurfacePoints.concat([SurfacePoints.vertices(jaw), self.inner])
+        return SurfacePoints.concat([self.model.jaw_points(V, R, T), self.inner])
 
     def _project(self, pts: SurfacePoints, V, R, T):
         return self.camera.project_head(R, T, pts.eval(V))
@@ -258,6 +259,7 @@ class Tracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, gray, index, time, timings) -> FrameResult:
+        self._jaw_points = None
         t = _time.perf_counter()
         boxes = self.detector(gray)
         timings["detect"] = _time.perf_counter() - t
@@ -383,12 +385,21 @@ class Tracker:
         if inside.mean() < 0.6:
             self._reset_tracking()
             return self._lost(index, time, timings)
-        sem = Correspondences.make(pts.subset(np.flatnonzero(inside)), lm[inside], KIND_SEMANTIC, cfg.weight_semantic)
-        # 4. silhouette
+        # 4. silhouette (mesh map at the initial pose); the jaw landmarks take their 3D points from its contour
         t = _time.perf_counter()
         sil = None
+        mm = render(V, self.model.triangles, R0, T0, self.camera, scale=cfg.meshmap_scale)
+        found = np.zeros(17, bool)
+        if cfg.jaw_from_contour:
+            jv, found = jaw_from_contour(mm, self.model, lm[:17], max_px=2.0 * self._unit(T0))
+        if found.any():
+            tri = pts.tri.copy()
+            bary = pts.bary.copy()
+            tri[:17][found] = jv[found][:, None]
+            bary[:17][found] = [1.0, 0.0, 0.0]
+            pts = SurfacePoints(tri, bary)
+        self._jaw_points = pts.subset(np.arange(17))
         if cfg.use_silhouette:
-            mm = render(V, self.model.triangles, R0, T0, self.camera, scale=cfg.meshmap_scale)
             sm = match_silhouette(gray, mm, self.model, step_px=cfg.silhouette_step_px,
                                   search_px=2.0 * self._unit(T0))
             attempted += sm.n_samples
@@ -398,6 +409,7 @@ class Tracker:
                 if cfg.debug:
                     debug["silhouette"] = sm.uv
         timings["silhouette"] = _time.perf_counter() - t
+        sem = Correspondences.make(pts.subset(np.flatnonzero(inside)), lm[inside], KIND_SEMANTIC, cfg.weight_semantic)
         corr = Correspondences.concat([sem, sil, interest])
         if cfg.debug:
             debug["semantic"] = sem.uv
