@@ -89,10 +89,15 @@ def test_batch_sample_videos_plus_corrupt_video(tmp_path, samples):
     assert s["counts"] == {"done": 3, "skipped": 0, "failed": 1}, r.stderr[-3000:]
     by = {c["name"]: c for c in s["clips"]}
     assert "corrupt.mp4" in by["corrupt"]["error"]
+    from facecore.track.trackfile import Track
+
     for v in vids:
         c = by[v.stem]
-        assert c["frames"] == 24 and c["tracked_fraction"] > 0.5 and c["mean_confidence"] > 0
         assert (out / f"{v.stem}.blend").is_file() and (out / f"{v.stem}.track.npz").is_file()
+        t = Track.load(out / f"{v.stem}.track.npz")  # the summary reports what the track says
+        assert c["frames"] == 24 == t.n_frames
+        assert c["tracked_fraction"] == pytest.approx(float(t.usable().mean()), abs=1e-4)
+        assert c["mean_confidence"] == pytest.approx(float(np.mean(t.confidence)), abs=1e-3)
     r = _facecore(*args)
     s = json.loads((out / "summary.json").read_text())
     assert s["counts"] == {"done": 0, "skipped": 3, "failed": 1}, r.stderr[-3000:]

@@ -39,7 +39,8 @@ class InputInfo:
 
     def stats(self) -> dict:
         c = self.clip
-        conf = np.asarray(c.confidence, dtype=np.float64)
+        src = self.track.confidence if self.track is not None else c.confidence  # the tracker's own
+        conf = np.asarray(src, dtype=np.float64)
         if self.track is not None:
             tracked = float(np.mean(self.track.usable())) if self.track.n_frames else 0.0
         else:
