@@ -187,7 +187,8 @@ def export(path) -> Path:
 
 
 def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=None, options: M.Options | None = None,
-                  head_mode: str | None = None, bone: str | None = None, track_video=None, scene_start: int = 1) -> dict:
+                  head_mode: str | None = None, bone: str | None = None, track_video=None, scene_start: int = 1,
+                  save_mapping=None) -> dict:
     """Open ``avatar``, apply ``input_path`` (clip / TRACK.npz / video via ``track_video``), save ``out``.
     Returns a JSON-able report. Raises ``AvatarError``, ``facecore.retarget.inputs.InputError`` or
     ``MappingError`` with messages naming the file."""
@@ -200,6 +201,10 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
     ranges = ranges_for(keyed)
     m = resolve_mapping(mapping, ranges)
     targets = find_targets(m, head_mode=head_mode, bone=bone)
+    if save_mapping:
+        used = m.with_head(target=targets.head_mode, bone=targets.bone or m.head.bone)
+        Path(save_mapping).parent.mkdir(parents=True, exist_ok=True)
+        Path(save_mapping).write_text(json.dumps(M.to_json(used), indent=1) + "\n")
     report, _ev = apply_input(info, m, targets, options=options, ranges=ranges, scene_start=scene_start,
                               set_scene_range=True)
     outp = save_blend(out)

@@ -63,6 +63,13 @@ def avatar_file(bpy_clean, tmp_path):
     return path
 
 
+def stored_ranges_file(path):
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return stored_ranges(bpy)
+
+
 def stored_ranges(bpy):
     ob = bpy.data.objects["facecore_head"]
     return {int(k): v for k, v in json.loads(ob["facecore_fap_ranges"]).items()}
@@ -77,6 +84,13 @@ def test_retarget_fap_clip_keys_and_head_bone(bpy_clean, avatar_file, tmp_path):
                 "--report", str(tmp_path / "rep.json")]) == 0
     rep = json.loads((tmp_path / "rep.json").read_text())
     assert rep["apply"]["head"].startswith("bone 'head'")
+    # the mapping used, saved as an editable file, reproduces the same targets
+    assert cli(["retarget", str(tmp_path / "ramps.fap"), "--avatar", str(avatar_file), "--out", str(out),
+                "--save-mapping", str(tmp_path / "used.json")]) == 0
+    from facecore.retarget import mapping as M
+
+    used = M.load_json(tmp_path / "used.json")
+    assert used.head.bone == "head" and len(used.key_names()) == len(stored_ranges_file(avatar_file))
     assert sorted(rep["apply"]["keys"]) == ["close_t_l_eyelid", "open_jaw", "raise_b_midlip"]
 
     bpy.ops.wm.open_mainfile(filepath=str(out))

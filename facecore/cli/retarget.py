@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--track-end", type=int, metavar="N", help="video input: track only the frames before N")
     p.add_argument("--focal", type=float, metavar="PX", help="video input: camera focal length in pixels")
     add_apply_options(p)
+    p.add_argument("--save-mapping", metavar="MAP.json",
+                   help="write the mapping actually used as an editable JSON mapping file")
     p.add_argument("--report", metavar="REPORT.json", help="write the report as JSON here")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -126,7 +128,7 @@ def run(args) -> int:
     try:
         rep = pipeline.retarget_file(args.input, args.avatar, out, mapping=args.mapping, export_path=args.export,
                                      options=opts, head_mode=args.head, bone=args.bone, track_video=tracker,
-                                     scene_start=args.start)
+                                     scene_start=args.start, save_mapping=args.save_mapping)
     except (InputError, MappingError, pipeline.AvatarError) as exc:
         raise UserError(str(exc)) from None
     if args.report:
