@@ -241,7 +241,7 @@ def token_starts(buf, block: int = 8192, group: int = 2048, _force_sequential=Fa
             inside, true_pos = seg
             out.append(inside)
         gstart = gend
-    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+    return np.concatenate(out).astype(np.int64) if out else np.zeros(0, dtype=np.int64)
 
 
 def _merge_walkers(P: np.ndarray, st: np.ndarray, true_pos: int, gend: int, q: int = 96):
@@ -253,40 +253,49 @@ def _merge_walkers(P: np.ndarray, st: np.ndarray, true_pos: int, gend: int, q: i
     first ``q`` steps of both. Returns None if some walker did not join within that window.
     """
     T, W = P.shape
-    m = np.empty(W + 1, dtype=np.int64)
-    m[0] = true_pos
-    m[W] = gend
+    start = np.zeros(W, dtype=np.int64)  # first true step of each walker
+    end = np.empty(W, dtype=np.int64)  # one past its last true step
     if W > 1:
-        first = np.argmax(P[:, :-1] >= st[1:][None, :], axis=0)  # step where k-1 reaches st[k]
-        rows = np.minimum(first[:, None] + np.arange(q)[None, :], T - 1)
-        A = P[rows, np.arange(W - 1)[:, None]].astype(np.int64)  # (W-1, q) walker k-1 from st[k]
+        cols = np.arange(W - 1)
+        # step where walker k-1 first reaches st[k]: vectorised binary search down each column
+        lo = np.zeros(W - 1, dtype=np.int64)
+        hi = np.full(W - 1, T, dtype=np.int64)
+        target = st[1:].astype(np.int64)
+        while True:
+            act = lo < hi
+            if not act.any():
+                break
+            mid = (lo + hi) // 2
+            ge = P[np.minimum(mid, T - 1), cols] >= target
+            hi = np.where(act & ge, mid, hi)
+            lo = np.where(act & ~ge, mid + 1, lo)
+        first = lo
+        steps = np.minimum(first[:, None] + np.arange(q)[None, :], T - 1)
+        A = P[steps, cols[:, None]].astype(np.int64)  # (W-1, q) walker k-1 from st[k] on
         Bq = P[:q, 1:].T.astype(np.int64)  # (W-1, q) walker k's first q positions (sorted rows)
-        off = (np.arange(W - 1, dtype=np.int64) << 40)[:, None]
+        off = (cols.astype(np.int64) << 40)[:, None]
         bflat = (Bq + off).ravel()
         aflat = (A + off).ravel()
         pos = np.minimum(np.searchsorted(bflat, aflat), bflat.size - 1)
         eq = (bflat[pos] == aflat).reshape(W - 1, q)
-        found = eq.any(axis=1)
-        if not found.all():
+        if not eq.any(axis=1).all():
             return None
         j = np.argmax(eq, axis=1)
-        m[1:W] = A[np.arange(W - 1), j]
-        if (np.diff(m[:W]) <= 0).any():
-            return None  # pragma: no cover - cannot happen for increasing walker starts
-    # walker k's true segment is the run of its steps with m[k] <= position < m[k+1]
-    a = (P < m[:W][None, :]).sum(axis=0)
-    b = (P < m[1:][None, :]).sum(axis=0)
-    n = b - a
-    total = int(n.sum())
-    seg_start = np.cumsum(n) - n
-    rows = np.arange(total, dtype=np.int64) - np.repeat(seg_start - a, n)
-    cols = np.repeat(np.arange(W), n)
-    inside = P[rows, cols].astype(np.int64)
-    last = P[:, W - 1]
-    nxt = last[last >= gend]
-    if nxt.size == 0:
-        return None  # pragma: no cover - the last walker always passes gend
-    return inside, int(nxt.min())
+        end[:-1] = first + j  # the join point ends walker k-1's segment ...
+        start[1:] = pos.reshape(W - 1, q)[cols, j] - cols * q  # ... and starts walker k's
+        if (end[:-1] > T).any() or (start[1:] >= q).any():  # pragma: no cover - defensive
+            return None
+    last = np.ascontiguousarray(P[:, W - 1])
+    end[W - 1] = np.searchsorted(last, gend, side="left")
+    if end[W - 1] >= T:  # pragma: no cover - the last walker always passes gend
+        return None
+    if (end <= start).any():  # pragma: no cover - defensive
+        return None
+    # segments follow each other: walker k's last true start < walker k+1's first
+    if W > 1 and (P[end[:-1] - 1, np.arange(W - 1)] >= P[start[1:], np.arange(1, W)]).any():
+        return None  # pragma: no cover - would mean a bug; the caller then walks sequentially
+    inside = np.concatenate([P[start[k]:end[k], k] for k in range(W)])
+    return inside, int(last[end[W - 1]])
 
 
 def _seq_chain(L: np.ndarray, start: int, stop: int) -> list:
