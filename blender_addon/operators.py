@@ -112,7 +112,13 @@ class FACECORE_OT_track(bpy.types.Operator):
             st.track_path = str(out)
             st.status = f"using cached track {out.name}"
             return None
-        job = trackjob.TrackJob(path, out)
+        from .properties import preferences
+
+        prefs = preferences(context)
+        env = {}
+        if prefs is not None and prefs.landmark_model:
+            env["FACECORE_SHAPE_PREDICTOR"] = bpy.path.abspath(prefs.landmark_model)
+        job = trackjob.TrackJob(path, out, env=env)
         _jobs[context.scene.name] = job
         st.track_running, st.track_progress, st.status = True, 0.0, f"tracking {path}"
         return job

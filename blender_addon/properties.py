@@ -73,7 +73,27 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
     status: StringProperty(name="Status", default="")
 
 
-CLASSES = [FACECORE_PG_settings]
+class FACECORE_AP_preferences(bpy.types.AddonPreferences):
+    """Add-on preferences (kept across .blend files)."""
+
+    bl_idname = __package__
+
+    landmark_model: StringProperty(
+        name="Landmark model", subtype="FILE_PATH",
+        description="dlib-format shape_predictor_68_face_landmarks.dat used by Track (passed to the tracker as "
+                    "FACECORE_SHAPE_PREDICTOR); empty = the tracker's default search")
+
+    def draw(self, context):
+        self.layout.prop(self, "landmark_model")
+
+
+def preferences(context):
+    """The add-on's preferences, or None when it was registered without the add-on system (headless)."""
+    addon = context.preferences.addons.get(__package__)
+    return addon.preferences if addon is not None else None
+
+
+CLASSES = [FACECORE_PG_settings, FACECORE_AP_preferences]
 
 
 def register_extra():

@@ -81,7 +81,7 @@ def track_command(video, out) -> list[str]:
 class TrackJob:
     """A background ``facecore track`` run. ``poll()`` -> "running" | "done" | "failed" | "cancelled"."""
 
-    def __init__(self, video, out, command=None):
+    def __init__(self, video, out, command=None, env: dict | None = None):
         self.video = Path(video)
         self.out = Path(out)
         self.tmp = self.out.with_name(self.out.name.replace(".track.npz", "") + ".part.track.npz")
@@ -94,7 +94,7 @@ class TrackJob:
         self.started = time.monotonic()
         self._q: queue.Queue = queue.Queue()
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     env=python_env(), bufsize=1)
+                                     env={**python_env(), **(env or {})}, bufsize=1)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 

@@ -191,6 +191,16 @@ def test_track_job_progress_and_cancel(tmp_path):
     assert bad.wait(timeout=60) == "failed" and "no face found" in bad.error and str(video) in bad.error
 
 
+def test_track_job_passes_environment(tmp_path):
+    from facecore_blender import trackjob
+
+    out = tmp_path / "e.track.npz"
+    script = "import os, sys; sys.exit(0 if os.environ.get('FACECORE_SHAPE_PREDICTOR') == '/m.dat' else 'no env')"
+    job = trackjob.TrackJob(_video(tmp_path), out, command=lambda v, o: [sys.executable, "-c", script],
+                            env={"FACECORE_SHAPE_PREDICTOR": "/m.dat"})
+    assert job.wait(timeout=60) == "failed" and "no env" not in job.error  # exit 0 but wrote no track
+
+
 def test_cache_path_next_to_blend(tmp_path):
     from facecore_blender import trackjob
 
