@@ -72,6 +72,21 @@ pb = rig.pose.bones[st.bone]
 W = (rig.matrix_world @ pb.matrix).to_3x3() @ (rig.matrix_world @ pb.bone.matrix_local).to_3x3().inverted()
 out["world_rot_err"] = float(np.abs(np.array(W) - rot.head_to_blender(rot.euler_to_head_rotation(
     *np.radians(eul[-1:]).T)[0])).max())
+# Track in the background process (the bundled wheel's facecore track) on 20 frames of the demo clip,
+# then Apply from the cached track.
+from facecore import video
+clip = os.path.join(REPO, "facecore", "data", "demo", "performer.mp4")
+with video.open(clip) as v, video.writer("short.mp4", fps=v.fps, size=v.size) as w:
+    for i, fr in enumerate(v):
+        if i == 20:
+            break
+        w.write(fr.image)
+st.track_path = ""
+st.video_path = os.path.abspath("short.mp4")
+out["track"] = sorted(bpy.ops.facecore.track())
+out["track_path"] = st.track_path
+out["apply2"] = sorted(bpy.ops.facecore.apply())
+out["action2"] = st.armature.animation_data.action.name
 print("PROBE-JSON " + json.dumps(out))
 """
 
@@ -89,7 +104,7 @@ def addon_zip(tmp_path_factory) -> Path:
 def test_installed_extension_panels_and_operators(addon_zip, tmp_path):
     bur = tmp_path / "blender-user"
     bur.mkdir()
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur))
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur), FACECORE_CACHE=str(tmp_path / "cache"))
     env.pop("PYTHONPATH", None)
     script = tmp_path / "probe.py"
     script.write_text(f"REPO = {str(REPO)!r}\n" + _PROBE)
@@ -108,3 +123,5 @@ def test_installed_extension_panels_and_operators(addon_zip, tmp_path):
     assert r["apply"] == ["FINISHED"]
     assert r["jaw"] == pytest.approx(1.0, abs=1e-5)
     assert r["world_rot_err"] < 1e-4
+    assert r["track"] == ["FINISHED"] and Path(r["track_path"]).is_relative_to(tmp_path / "cache")
+    assert r["apply2"] == ["FINISHED"] and r["action2"].startswith("facecore_short")
