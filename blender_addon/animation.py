@@ -9,7 +9,9 @@ NaN (lost track, masked FAP) get no key, so the curve interpolates across them.
 Existing animation is never destroyed: an ID that already has an action keeps it, pushed down into a
 new NLA track named ``facecore: previous`` (so channels the new action does not touch keep playing)
 and marked with a fake user (so it survives saving even if that track is deleted). The operators run
-with ``bl_options = {"UNDO"}``, so Ctrl-Z restores the previous state in the UI.
+with ``bl_options = {"UNDO"}``, so Ctrl-Z restores the previous state in the UI. The head bone (or
+object) is switched to quaternion rotation mode, and a bone driven by Euler axis channels to XYZ; an
+old action's curves for the other rotation mode stay in the kept action but no longer play.
 
 Frames and spaces:
 
