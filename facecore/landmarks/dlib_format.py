@@ -358,12 +358,17 @@ class _Tokens:
         self.n_complete = n_complete
         self.end = (int(starts[n_complete - 1]) + 1 + (int(ctrl[n_complete - 1]) & 0x0F)
                     if n_complete else 0)
-        nlen = ctrl & np.uint8(0x0F)
-        u64 = np.ndarray(shape=(N + 8,), dtype="<u8", buffer=pad, strides=(1,))
+        # the 8 bytes after each control byte, little endian, masked to the payload length;
+        # in chunks, so the temporaries stay small
+        u64 = np.ndarray(shape=(N + 7,), dtype="<u8", buffer=pad, offset=1, strides=(1,))
         masks = np.array([(1 << (8 * n)) - 1 if n < 8 else (1 << 64) - 1 for n in range(16)],
                          dtype=np.uint64)
-        raw = u64[starts + 1]
-        raw &= masks[nlen]
+        raw = np.empty(starts.size, dtype=np.uint64)
+        step = 1 << 20
+        for i in range(0, starts.size, step):
+            sl = slice(i, i + step)
+            raw[sl] = u64[starts[sl]]  # fancy indexing (np.take is slow on unaligned views)
+            raw[sl] &= masks.take(ctrl[sl] & np.uint8(0x0F))
         self.mag = raw.view(np.int64)  # magnitudes >= 2**62 are flagged as invalid in check()
         self.ctrl = ctrl
         self.starts = starts
