@@ -159,6 +159,13 @@ def test_json_validation_names_file_and_key(tmp_path, doc, match):
     assert str(p) in str(ei.value)
 
 
+def test_extends_fap_without_ranges_names_the_file(tmp_path):
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps({"facecore_mapping": 1, "extends": "fap"}))
+    with pytest.raises(M.MappingError, match=f"{p}: 'extends': .*FDT ranges"):
+        M.load_json(p, None)
+
+
 def test_json_file_errors(tmp_path):
     with pytest.raises(M.MappingError, match="no such mapping file"):
         M.load_json(tmp_path / "missing.json")

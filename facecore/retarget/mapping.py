@@ -455,7 +455,10 @@ def parse(doc, label: str = "<mapping>", ranges: dict[int, tuple[float, float]] 
         ext = doc["extends"]
         if ext not in PRESETS:
             raise MappingError(f"{label}: 'extends': expected one of {list(PRESETS)}, got {ext!r}")
-        base = preset(ext, ranges)
+        try:
+            base = preset(ext, ranges)
+        except MappingError as exc:
+            raise MappingError(f"{label}: 'extends': {exc}") from None
     channels: dict[str, Channel] = {c.target: c for c in (base.channels if base else [])}
     head = base.head if base else HeadSpec()
 
