@@ -87,6 +87,42 @@ def run(ctx):
                  "unit": "% of range", "note": f"0.15 mm noise; worst: {fdt.names[int(np.argmax(rms))]}; target < 5"})
     rows += _real_rows(ctx)
     rows += _filter_rows(ctx)
+    rows += _io_rows(ctx)
+    return rows
+
+
+def _io_rows(ctx):
+    """.fap write+read of a 1 500-frame clip (one minute at 25 fps) and the FAP -> ARKit mapping."""
+    import tempfile
+    from pathlib import Path
+
+    from facecore.fap import fapfile
+    from facecore.fap.clip import N_FAPS, FapClip
+
+    rng = np.random.default_rng(0)
+    F = 1500
+    mask = np.zeros((F, N_FAPS), bool)
+    mask[:, 2:] = True
+    clip = FapClip("bench", 25.0, np.arange(F), rng.integers(-900, 900, (F, N_FAPS)).astype(float), mask)
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "c.fap"
+        t_w = ctx.timeit(lambda: fapfile.write_fap(clip, p), repeat=3)
+        t_r = ctx.timeit(lambda: fapfile.read_fap(p), repeat=3)
+    rows.append({"figure": ".fap write 1500 frames x 66 FAPs", "value": t_w * 1e3, "unit": "ms"})
+    rows.append({"figure": ".fap read 1500 frames x 66 FAPs", "value": t_r * 1e3, "unit": "ms",
+                 "note": "validating parser with line-numbered errors"})
+    try:
+        from facecore.fap import arkit
+
+        mapper = arkit.ArkitMapper()
+    except Exception as exc:  # noqa: BLE001 - table missing in a partial build
+        ctx.log(f"ARKit table not available ({exc})")
+        return rows
+    small = FapClip("b", 25.0, np.arange(300), clip.values[:300] * 0.3, clip.mask[:300])
+    t_a = ctx.timeit(lambda: mapper.weights(small.values, small.mask), repeat=3) / 300
+    rows.append({"figure": "FAP -> ARKit-52 weights per frame", "value": t_a * 1e3, "unit": "ms/frame",
+                 "note": "bounded least squares on the FAP signatures (fdt/arkit_map.json)"})
     return rows
 
 

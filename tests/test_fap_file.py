@@ -242,3 +242,14 @@ def test_json_with_inconsistent_lengths(tmp_path):
         fapfile.from_json_dict(doc, "j.json")
     with pytest.raises(FapFileError, match="not a facecore-fap"):
         fapfile.from_json_dict([1, 2], "j.json")
+
+
+def test_long_malformed_value_line_is_rejected_promptly():
+    # a regression guard: an ambiguous number pattern made this backtrack exponentially (a hang)
+    mask = " ".join(["0", "0"] + ["1"] * 66)
+    text = f"2.1 x 25 1\n{mask}\n0 " + " ".join(["123"] * 66) + " 12x\n"
+    with pytest.raises(FapFileError, match=r"x.fap:3: value line must have"):
+        fapfile.parse_fap(text, "x.fap")
+    text = f"2.1 x 25 1\n{mask}\n0 " + " ".join(["123"] * 65) + " 12x\n"
+    with pytest.raises(FapFileError, match=r"x.fap:3: .*must be a number, got '12x'"):
+        fapfile.parse_fap(text, "x.fap")

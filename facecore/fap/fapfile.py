@@ -62,15 +62,6 @@ def _fps_token(fps: float) -> str:
     return str(int(fps)) if fps.is_integer() else repr(fps)
 
 
-def _int_values(row: np.ndarray, where: str) -> list[int]:
-    out = []
-    for v in row:
-        if not np.isfinite(v):
-            raise FapFileError(f"{where}: non-finite FAP value {v}")
-        out.append(int(round(float(v))))
-    return out
-
-
 def format_fap(clip: FapClip, renumber: bool = False, path: str = "<fap>") -> str:
     """The text of ``clip`` as a .fap file (see the module docstring). Values are rounded to integers.
 
@@ -83,24 +74,31 @@ def format_fap(clip: FapClip, renumber: bool = False, path: str = "<fap>") -> st
         raise FapFileError(f"{path}: .fap frame numbers must be 0..{n - 1} (players index by them); "
                            "pass renumber=True to renumber")
     lines = [f"{WRITE_VERSION} {_name_token(clip.name)} {_fps_token(clip.fps)} {n}"]
+    mask_text: dict = {}
     for i in range(n):
         m = clip.mask[i]
-        lines.append(" ".join("1" if b else "0" for b in m))
+        key = m.tobytes()
+        if key not in mask_text:
+            mask_text[key] = " ".join("1" if b else "0" for b in m)
+        lines.append(mask_text[key])
         vals = [str(int(frames[i]))]
         where = f"{path}: frame {int(clip.frames[i])}"
-        for k in np.flatnonzero(m):
-            num = int(k) + 1
-            if num == 1:
-                if clip.viseme is None:
-                    raise FapFileError(f"{where}: FAP 1 (viseme) is masked in but the clip has no viseme fields")
-                vals += [str(v) for v in clip.viseme[i]]
-            elif num == 2:
-                if clip.expression_fields is None:
-                    raise FapFileError(f"{where}: FAP 2 (expression) is masked in but the clip has no "
-                                       "expression fields")
-                vals += [str(v) for v in clip.expression_fields[i]]
-            else:
-                vals += [str(v) for v in _int_values(clip.values[i, k:k + 1], f"{where}, FAP {num}")]
+        if m[0]:
+            if clip.viseme is None:
+                raise FapFileError(f"{where}: FAP 1 (viseme) is masked in but the clip has no viseme fields")
+            vals += [str(v) for v in clip.viseme[i]]
+        if m[1]:
+            if clip.expression_fields is None:
+                raise FapFileError(f"{where}: FAP 2 (expression) is masked in but the clip has no "
+                                   "expression fields")
+            vals += [str(v) for v in clip.expression_fields[i]]
+        ks = np.flatnonzero(m[2:]) + 2
+        row = clip.values[i, ks]
+        bad = ~np.isfinite(row)
+        if bad.any():
+            k = int(ks[np.argmax(bad)])
+            raise FapFileError(f"{where}, FAP {k + 1}: non-finite FAP value {row[np.argmax(bad)]}")
+        vals += [str(v) for v in np.rint(row).astype(np.int64).tolist()]
         lines.append(" ".join(vals))
     return "\n".join(lines) + "\n"
 
@@ -129,12 +127,19 @@ def _parse_int(tok: str, where: str, what: str) -> int:
 
 
 def _parse_num(tok: str, where: str, what: str) -> float:
-    if not re.fullmatch(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?", tok):
+    if not _NUM_RE.fullmatch(tok):
         raise FapFileError(f"{where}: {what} must be a number, got {tok!r}")
     v = float(tok)
     if not math.isfinite(v) or abs(v) > 1e12:
         raise FapFileError(f"{where}: {what} is out of range ({tok!r})")
     return v
+
+
+# unambiguous number pattern (one way to match each token, so a long bad line cannot backtrack
+# exponentially)
+_NUM = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+_NUM_RE = re.compile(_NUM)
+_VALUE_LINE = re.compile(r"[+-]?\d{1,18}(?:\s+" + _NUM + r")*")
 
 
 def parse_fap(text: str, path: str = "<fap>", fapu0: dict | None = None, strict: bool = True) -> FapClip:
@@ -196,6 +201,11 @@ def parse_fap(text: str, path: str = "<fap>", fapu0: dict | None = None, strict:
         if len(vtoks) != want:
             raise FapFileError(f"{vw}: value line must have the frame number and {want - 1} values for the "
                                f"{int(m.sum())} masked-in FAPs of line {mno}, got {len(vtoks)} tokens")
+        fast = None
+        if _VALUE_LINE.fullmatch(" ".join(vtoks)):  # all tokens well-formed: convert in one go
+            fast = np.array(vtoks, dtype=np.float64)
+            if not (np.isfinite(fast).all() and np.abs(fast).max() <= 1e12):
+                fast = None
         fno = _parse_int(vtoks[0], vw, "frame number")
         if strict and fno != i:
             raise FapFileError(f"{vw}: frame number {fno}, expected {i} (frames count from 0 in order)")
@@ -203,6 +213,10 @@ def parse_fap(text: str, path: str = "<fap>", fapu0: dict | None = None, strict:
             raise FapFileError(f"{vw}: frame number {fno} out of order or out of range")
         prev = fno
         frames[i] = fno
+        if fast is not None and not (m[0] or m[1]):
+            values[i, m] = fast[1:]
+            mask[i] = m
+            continue
         pos = 1
         for k in np.flatnonzero(m):
             num = int(k) + 1
