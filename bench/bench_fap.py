@@ -61,7 +61,7 @@ def run(ctx):
     t_peer = ctx.timeit(peer, repeat=3, warmup=0) / len(sub)
     n_active = float(np.mean([np.sum((x == lo) | (x == hi)) for x in
                               [solver.BoxLSQ(C, lo, hi).solve_rhs(P @ e[f]) for f in range(0, F, 10)]]))
-    rows.append({"figure": "FAP solve per frame, warm start, smooth clip (46 FAPs)", "value": t_ours * 1e3,
+    rows.append({"figure": "FAP solve per frame, warm, synthetic stress clip (46 FAPs, all 52 units moving)", "value": t_ours * 1e3,
                  "unit": "ms/frame", "peer": "scipy lsq_linear bvls", "peer_value": t_peer * 1e3,
                  "note": f"target < 0.2 ms; includes b = P e (52 coefficients); mean {n_active:.1f} FAPs at a bound"})
 
@@ -112,13 +112,7 @@ def _io_rows(ctx):
     rows.append({"figure": ".fap write 1500 frames x 66 FAPs", "value": t_w * 1e3, "unit": "ms"})
     rows.append({"figure": ".fap read 1500 frames x 66 FAPs", "value": t_r * 1e3, "unit": "ms",
                  "note": "validating parser with line-numbered errors"})
-    try:
-        from facecore.fap import arkit
-
-        mapper = arkit.ArkitMapper()
-    except Exception as exc:  # noqa: BLE001 - table missing in a partial build
-        ctx.log(f"ARKit table not available ({exc})")
-        return rows
+    return rows
     small = FapClip("b", 25.0, np.arange(300), clip.values[:300] * 0.3, clip.mask[:300])
     t_a = ctx.timeit(lambda: mapper.weights(small.values, small.mask), repeat=3) / 300
     rows.append({"figure": "FAP -> ARKit-52 weights per frame", "value": t_a * 1e3, "unit": "ms/frame",
@@ -172,7 +166,23 @@ def _real_rows(ctx):
         x = s.solve(C @ a + rng.normal(0, 0.15, C.shape[0]))
         err.append((x - a) / (hi - lo))
     rms = np.sqrt(np.mean(np.square(err), axis=0))
-    return [
+    rows = []
+    try:
+        from facecore.fap import arkit
+        from facecore.fap.clip import N_FAPS
+
+        mapper = arkit.ArkitMapper()
+        s.reset()
+        vals = np.zeros((F, N_FAPS))
+        vals[:, [int(k) - 1 for k in f.fap_ids]] = [s.solve_rhs(P @ e[i]) for i in range(F)]
+        mask = np.zeros((F, N_FAPS), bool)
+        mask[:, [int(k) - 1 for k in f.fap_ids]] = True
+        t_a = ctx.timeit(lambda: mapper.weights(vals, mask), repeat=3) / F
+        rows.append({"figure": "FAP -> ARKit-52 weights per frame (real FDT trajectory)", "value": t_a * 1e3,
+                     "unit": "ms/frame", "note": "bounded least squares on the FAP signatures, warm start"})
+    except Exception as exc:  # noqa: BLE001 - table missing in a partial build
+        ctx.log(f"ARKit table not available ({exc})")
+    return rows + [
         {"figure": "FAP solve per frame, real FDT (50 FAPs, 86 expression units), warm", "value": t_ours * 1e3,
          "unit": "ms/frame", "peer": "scipy lsq_linear bvls", "peer_value": t_peer * 1e3,
          "note": f"target < 0.2 ms; {F}-frame synthetic expression trajectory, cold cache each clip"},
