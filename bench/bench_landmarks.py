@@ -84,7 +84,11 @@ def run(ctx):
         rows.append({"figure": "parse shape_predictor_68 .dat (no cache)", "value": t_parse,
                      "unit": "s", "note": "99.7 MB, vectorised token chain + bulk decode"})
     sp = ShapePredictor.load(model_path)  # makes sure the cache exists
-    t_load = ctx.timeit(lambda: ShapePredictor.load(model_path), repeat=3)
+    from facecore.landmarks.dlib_format import load_model
+
+    # a fresh ShapePredictor from the cached .npz (ShapePredictor.load would return the
+    # in-process shared instance)
+    t_load = ctx.timeit(lambda: ShapePredictor(load_model(model_path), model_path), repeat=3)
     t_dlib_load = ctx.timeit(lambda: dlib.shape_predictor(str(model_path)), repeat=1, warmup=0)
     rows.append({"figure": "load shape_predictor_68 (cached .npz)", "value": t_load, "unit": "s",
                  "peer": "dlib.shape_predictor(path)", "peer_value": t_dlib_load,
