@@ -160,14 +160,15 @@ class DeformableModel:
             out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
         return out
 
-    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray) -> "SurfacePoints":
-        """17 pose-dependent jaw landmark surface points, nearly continuous in the pose.
+    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.1) -> "SurfacePoints":
+        """17 pose-dependent jaw landmark points that move continuously with the pose.
 
-        The candidates of each jaw landmark (``jaw_chains[j]``, a set of vertices, not necessarily ordered) are
-        scored by the signed facing ``s = n . d`` (vertex normal vs. the unit viewing ray ``d`` from the camera,
-        camera frame; 0 on the occluding contour). The landmark is the candidate with the smallest ``|s|``; when
-        the second best lies on the other side of the contour (opposite sign) the point is interpolated on the
-        segment between the two at ``s = 0``, so it slides instead of jumping as the head turns.
+        The candidates of each jaw landmark (``jaw_chains[j]``, a set of vertices) are scored by the signed
+        facing ``s = n . d`` (vertex normal vs. the unit viewing ray ``d`` from the camera, camera frame; 0 on the
+        occluding contour). The landmark is a soft arg-min: the three candidates with the smallest ``|s|``
+        blended with weights ``exp(-(s / tau)^2)`` (normalised), i.e. a point of the contour region that slides
+        instead of jumping from vertex to vertex as the head turns (a hard arg-min made the jaw landmarks jitter
+        twice as much as per-frame detection).
         """
         n = self.vertex_normals(V)
         tri = np.empty((17, 3), np.int64)
@@ -180,14 +181,14 @@ class DeformableModel:
             pc = V[chain] @ R.T + T
             d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
             sgn = np.sum((n[chain] @ R.T) * d, axis=1)
-            order = np.argsort(np.abs(sgn))
-            a, b = int(order[0]), int(order[1])
-            if sgn[a] * sgn[b] < 0:
-                t = float(abs(sgn[a]) / (abs(sgn[a]) + abs(sgn[b])))
-            else:
-                t = 0.0
-            tri[j] = [chain[a], chain[b], chain[b]]
-            bary[j, :2] = [1.0 - t, t]
+            order = np.argsort(np.abs(sgn))[:3]
+            w = np.exp(-np.square(sgn[order] / tau))
+            w = w / max(w.sum(), 1e-300) if w.sum() > 0 else np.eye(len(order))[0]
+            sel = np.resize(chain[order], 3)
+            ww = np.zeros(3)
+            ww[:len(order)] = w
+            tri[j] = sel
+            bary[j] = ww
         return SurfacePoints(tri, bary)
 
     _normals_cache = None
