@@ -193,3 +193,14 @@ def test_cache_roundtrip_and_rebuild(tmp_path, monkeypatch):
     path.write_bytes(df.serialize_model(random_model(seed=6)))
     d = df.load_model(path)
     assert not np.array_equal(d.initial_shape, m.initial_shape)
+
+
+def test_oversized_integer_is_rejected():
+    buf = df.serialize_model(random_model())
+    starts = df.token_starts(buf)
+    t_cascades = 1 + 2 + 2 * 14
+    off = int(starts[t_cascades])
+    # replace the cascade count (01 03) by an 8-byte value with the top bit set
+    bad = buf[:off] + b"\x08" + b"\xff" * 8 + buf[off + 2:]
+    e = _err(bad)
+    assert "does not fit" in str(e) and e.offset == off

@@ -408,7 +408,8 @@ class _Tokens:
         ok_ctrl = _ctrl_table(kind)
         bad = ~ok_ctrl[c]
         lim = 32767 if kind == "e" else (1 << 62) - 1
-        bad |= self.mag[idx] > lim
+        mag = self.mag[idx]
+        bad |= (mag > lim) | (mag < 0)  # < 0: a full 8-byte magnitude >= 2**63
         if bad.any():
             k = int(np.argmax(bad))
             t = int(idx.flat[k])
