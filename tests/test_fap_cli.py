@@ -116,3 +116,12 @@ def test_missing_and_corrupt_track(tmp_path, capsys):
     bad.write_bytes(b"not a zip")
     assert main(["fap", str(bad), "-o", str(tmp_path / "x.fap")]) == 2
     assert "bad.npz" in capsys.readouterr().err
+
+
+def test_track_without_usable_frames(track_path, tmp_path, capsys):
+    t = Track.load(track_path)
+    t.confidence[:] = 0.0
+    p = tmp_path / "lost.track.npz"
+    t.save(p)
+    assert main(["fap", str(p), "-o", str(tmp_path / "x.fap")]) == 2
+    assert "no usable frame" in capsys.readouterr().err

@@ -71,7 +71,7 @@ def _faps(start, end):
     except Exception as exc:  # noqa: BLE001 - offline machine
         pytest.skip(f"sample cap12 not available: {exc}")
     track = track_video(path, start=start, end=end)
-    clip, rep = estimate.estimate(track)
+    clip, rep = estimate.estimate(track, options=estimate.EstimateOptions(arkit=True))
     return path, track, clip, rep
 
 
@@ -104,6 +104,9 @@ def test_cap12_jaw_openings_and_wide_mouth_at_the_right_frames():
     assert np.median(f(3)[wide_open]) > 2 * np.median(f(3)[closed])
     peak = int(frames[np.nanargmax(np.where(ok, f(3), np.nan))])
     assert 280 <= peak <= 372, peak
+    jaw_w = clip.arkit[:, clip.arkit_names.index("jawOpen")]
+    assert 280 <= int(frames[np.argmax(jaw_w)]) <= 372 and jaw_w.max() > 0.5
+    assert np.median(jaw_w[closed]) < 0.2
     # talking with stretched lips (~174-245): the outer lip corners move outwards (53 + 54 > 0)
     stretch = f(53) + f(54)
     r_w = _r(stretch, width, ok)
@@ -143,3 +146,6 @@ def test_cap12_blink_at_the_right_frame():
     assert 636 <= blink_ref <= 646  # the reference sees the blink where we looked at it in the video
     assert abs(blink_fap - blink_ref) <= 3
     assert np.nanmax(lid[ok]) - np.nanmedian(lid[ok]) > 300
+    for key in ("eyeBlinkLeft", "eyeBlinkRight"):
+        w = clip.arkit[:, clip.arkit_names.index(key)]
+        assert abs(int(clip.frames[np.argmax(w)]) - blink_ref) <= 3 and w.max() > 0.5, key
