@@ -125,3 +125,43 @@ def test_track_without_usable_frames(track_path, tmp_path, capsys):
     t.save(p)
     assert main(["fap", str(p), "-o", str(tmp_path / "x.fap")]) == 2
     assert "no usable frame" in capsys.readouterr().err
+
+
+def test_clip_input_is_filtered_mapped_and_plotted(tmp_path, capsys):
+    # a .fap from elsewhere (the facts sheet's example, stretched to 40 frames with jitter)
+    rng = np.random.default_rng(0)
+    F = 40
+    from facecore.fap.clip import N_FAPS, FapClip
+
+    from facecore.fap import arkit
+
+    doc = arkit.load_map()
+    cols = [k - 1 for k in doc["fap_ids"]]
+    v = np.zeros((F, N_FAPS))
+    m = np.zeros((F, N_FAPS), bool)
+    m[:, cols] = True
+    v[10:30, cols] = 0.5 * np.asarray(doc["signatures"]["jawOpen"])  # a half jaw opening
+    v[:, cols] += rng.normal(0, 10, (F, len(cols)))
+    src = fapfile.write_fap(FapClip("other_tool", 25.0, np.arange(F), np.round(v), m), tmp_path / "in.fap")
+    out = tmp_path / "out.fap"
+    rc = main(["fap", str(src), "-o", str(out), "--smooth", "on", "--arkit", str(tmp_path / "a.json"),
+               "--arkit-names", "arkit_raw", "--plot", str(tmp_path / "p.png")])
+    assert rc == 0, capsys.readouterr().err
+    a, b = fapfile.read_fap(src), fapfile.read_fap(out)
+    from facecore.fap import filter as ffilter
+
+    assert ffilter.jitter(b.fap(19)) < ffilter.jitter(a.fap(19))
+    ark = json.loads((tmp_path / "a.json").read_text())
+    assert "eyeBlink_L" in ark["names"] and ark["scheme"] == "arkit_raw"
+    w = np.asarray(ark["weights"])[:, ark["names"].index("jawOpen")]
+    assert abs(w[15:25].mean() - 0.5) < 0.15 and w[:8].mean() < 0.05
+    assert (tmp_path / "p.png").is_file()
+    # without --smooth a clip passes through unchanged, except that unidirectional FAPs are clamped at 0
+    assert main(["fap", str(src), "-o", str(tmp_path / "same.fap"), "--quiet"]) == 0
+    same = fapfile.read_fap(tmp_path / "same.fap")
+    from facecore.fap import table
+
+    for k in cols:
+        want = a.values[:, k] if table.FAPS[k].bidirectional else np.maximum(a.values[:, k], 0)
+        np.testing.assert_array_equal(same.values[:, k], want)
+    assert main(["fap", str(src), "-o", str(tmp_path / "x.fap"), "--neutral", "auto"]) == 2

@@ -15,7 +15,9 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("track", metavar="TRACK.npz", help="track file written by 'facecore track'")
+    parser.add_argument("track", metavar="TRACK.npz",
+                        help="track file written by 'facecore track'; or an existing clip (.fap/.csv/.json) to "
+                             "re-filter, convert, map to ARKit or plot")
     parser.add_argument("-o", "--output", required=True, metavar="CLIP.fap", help=".fap file to write")
     parser.add_argument("--csv", nargs="?", const=True, metavar="CLIP.csv",
                         help="also write CSV (default path: the output with .csv)")
@@ -28,8 +30,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--neutral", default="first", metavar="first|auto|START:END",
                         help="neutral frames: the first well-tracked frames (default), the most neutral stretch "
                              "found automatically, or an input frame range (END exclusive)")
-    parser.add_argument("--smooth", default="on", metavar="SPEC",
-                        help="'on' (default), 'off', or settings like 'min_cutoff=1.0,beta=8,d_cutoff=1' "
+    parser.add_argument("--smooth", default=None, metavar="SPEC",
+                        help="'on' (default for a track; a clip input is only filtered when this is given), "
+                             "'off', or settings like 'min_cutoff=1.0,beta=8,d_cutoff=1' "
                              "(One-Euro: cutoff Hz, speed coefficient per range/s)")
     parser.add_argument("--gain", action="append", default=[], metavar="FAP=G",
                         help="per-channel gain, FAP by number, name or 'all' (repeatable), e.g. open_jaw=1.5")
@@ -66,6 +69,17 @@ def _channel_args(settings, items, key, UserError):
             raise UserError(f"--{key.replace('_', '-')} {item!r}: {exc.args[0]}") from None
 
 
+def _fdt_ranges() -> dict | None:
+    """FAP number -> (lo, hi) of the packaged FDT (spans for the filter), None when unavailable."""
+    try:
+        from facecore import fdt as fdtmod
+
+        f = fdtmod.load()
+    except Exception:  # noqa: BLE001 - the filter falls back to default spans
+        return None
+    return {int(k): (float(r[0]), float(r[1])) for k, r in zip(f.fap_ids, f.ranges)}
+
+
 def run(args) -> int:
     import json
 
@@ -79,8 +93,10 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() != ".fap":
         raise UserError(f"{out}: the output must be a .fap file (use --csv/--json for the other formats)")
+    clip_input = Path(args.track).suffix.lower() in (".fap", ".csv", ".json")
     try:
-        smooth = ffilter.SmoothSettings.parse(args.smooth)
+        smooth = ffilter.SmoothSettings.parse(args.smooth if args.smooth is not None
+                                              else ("off" if clip_input else "on"))
     except ValueError as exc:
         raise UserError(f"--smooth: {exc}") from None
     _channel_args(smooth, args.gain, "gain", UserError)
@@ -101,21 +117,36 @@ def run(args) -> int:
         if args.arkit_names not in arkit.SCHEMES:
             raise UserError(f"--arkit-names: unknown scheme {args.arkit_names!r} "
                             f"(one of {', '.join(arkit.SCHEMES)})")
-    try:
-        track = Track.load(args.track)
-    except TrackFileError as exc:
-        raise UserError(str(exc)) from None
-    opts = estimate.EstimateOptions(neutral=neutral, min_confidence=args.min_confidence, smooth=smooth,
-                                    arkit=bool(args.arkit))
-    if args.ridge is not None:
-        if not args.ridge >= 0:
-            raise UserError("--ridge must be >= 0")
-        opts.ridge = args.ridge
-    try:
-        clip, rep = estimate.estimate(track, options=opts, name=str(args.track))
-    except (calibrate.CalibrationError, estimate.EstimateError) as exc:
-        raise UserError(str(exc)) from None
-    clip.name = Path(args.track).name.split(".")[0] or clip.name
+    if clip_input:
+        if args.neutral != "first" or args.ridge is not None:
+            raise UserError("--neutral and --ridge apply to a TRACK.npz input, not to a clip")
+        try:
+            clip = fapfile.read(args.track)
+        except fapfile.FapFileError as exc:
+            raise UserError(str(exc)) from None
+        rep = track = None
+        clip = ffilter.smooth_clip(clip, ffilter.SmoothSettings(
+            **{**smooth.__dict__, "min_confidence": args.min_confidence}), _fdt_ranges())
+        if args.arkit:
+            from facecore.fap import arkit
+
+            arkit.with_arkit(clip)
+    else:
+        try:
+            track = Track.load(args.track)
+        except TrackFileError as exc:
+            raise UserError(str(exc)) from None
+        opts = estimate.EstimateOptions(neutral=neutral, min_confidence=args.min_confidence, smooth=smooth,
+                                        arkit=bool(args.arkit))
+        if args.ridge is not None:
+            if not args.ridge >= 0:
+                raise UserError("--ridge must be >= 0")
+            opts.ridge = args.ridge
+        try:
+            clip, rep = estimate.estimate(track, options=opts, name=str(args.track))
+        except (calibrate.CalibrationError, estimate.EstimateError) as exc:
+            raise UserError(str(exc)) from None
+        clip.name = Path(args.track).name.split(".")[0] or clip.name
 
     written = []
     try:
@@ -141,7 +172,12 @@ def run(args) -> int:
     except (OSError, fapfile.FapFileError) as exc:
         raise UserError(str(exc)) from None
 
-    if not args.quiet:
+    if not args.quiet and rep is None:
+        print(f"{args.track}: clip of {clip.n_frames} frames at {clip.fps:g} fps; smoothing "
+              f"{'on' if smooth.enabled else 'off'}")
+        for p in written:
+            print(f"wrote {p}")
+    elif not args.quiet:
         n = rep.neutral
         f0 = ", ".join(f"{k} {v:.2f}" for k, v in clip.fapu0.items())
         print(f"{args.track}: {clip.n_frames} frames at {clip.fps:g} fps; {rep.solved_frames} solved, "
