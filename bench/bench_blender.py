@@ -10,6 +10,8 @@ Figures:
 * ``facecore retarget TRACK.npz`` in-process on the real demo avatar for a 1,000-frame synthetic track
   (the model's expression units): load + FAP estimation + mapping + open avatar + write + save, seconds;
   and the part of it spent in the Blender write (``apply_input``).
+* ``facecore batch`` of 4 synthetic 300-frame .fap clips with ``--jobs 2`` onto the demo avatar: wall
+  seconds per clip (one Blender process per clip, so this is mostly process start + file I/O).
 """
 
 from __future__ import annotations
@@ -108,7 +110,7 @@ def run(ctx):
         pb.keyframe_insert("rotation_quaternion", frame=f + 1)
     peer = (time.perf_counter() - t0) * N_FRAMES / n_peer
     value = float(np.median(times))
-    rows = _retarget_rows(ctx, bpy)
+    rows = _retarget_rows(ctx, bpy) + _batch_rows(ctx)
     return rows + [{"figure": f"write Action {N_FRAMES} frames x {N_KEYS + 4} channels (bulk foreach_set)",
              "value": value, "unit": "s", "peer": "keyframe_insert (linear extrapolation of "
                                                    f"{n_peer} frames)", "peer_value": peer,
@@ -165,3 +167,31 @@ def _retarget_rows(ctx, bpy):
              "unit": "s", "note": note + "; includes FAP estimation and .blend save"},
             {"figure": f"  of which evaluate + write the Action ({n} frames)", "value": float(np.median(writes)),
              "unit": "s", "note": note}]
+
+
+def _batch_rows(ctx):
+    import subprocess
+    import sys
+
+    from facecore.fap import fapfile
+    from facecore.fap.clip import FapClip
+
+    out = ctx.out_dir / "batch"
+    clips = []
+    rng = np.random.default_rng(3)
+    for i in range(4):
+        n = 300
+        v = np.zeros((n, 68))
+        m = np.zeros((n, 68), bool)
+        v[:, [2, 4, 18, 47, 48, 49]] = np.round(rng.uniform(-300, 600, (n, 6)))
+        m[:, [2, 4, 18, 47, 48, 49]] = True
+        clips.append(fapfile.write_fap(FapClip(f"c{i}", 25.0, np.arange(n), v, m), ctx.out_dir / f"c{i}.fap"))
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "facecore", "batch", *map(str, clips), "--avatar",
+                        str(ctx.out_dir / "avatar.blend"), "--out", str(out), "--jobs", "2", "--force"],
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"facecore batch failed: {r.stderr[-500:]}")
+    return [{"figure": "facecore batch, 4 x 300-frame .fap clips, --jobs 2", "value": wall / len(clips),
+             "unit": "s/clip", "note": f"{wall:.1f} s wall; one Blender process per clip (start ~1.5 s)"}]
