@@ -47,6 +47,18 @@ def mapping_spec(st) -> str:
     return st.mapping
 
 
+def scene_start(st, info) -> int:
+    """Scene frame of the first applied clip frame: with a Movie Clip as the input (and no explicit track
+    file), where that clip frame sits in the scene (``frame_start - frame_offset`` + first frame), so the
+    keys line up with the clip in the Movie Clip Editor; otherwise ``scene_start``."""
+    if st.clip is not None and not st.track_path:
+        first = int(info.clip.frames[0]) if info.clip.n_frames else 0
+        if st.use_frame_range:
+            first = max(first, st.frame_start)
+        return st.clip.frame_start - st.clip.frame_offset + first
+    return st.scene_start
+
+
 def rig_meshes(scene, armature) -> list:
     """Meshes of ``scene`` that ``armature`` parents or deforms (Armature modifier)."""
     out = []
@@ -79,7 +91,7 @@ def apply_from_settings(context, st):
     targets = pipeline.find_targets(m, head_mode=head_mode, bone=st.bone or None, armature=st.armature,
                                     meshes=meshes or None, head_object=st.head_object)
     report, _ev = pipeline.apply_input(info, m, targets, options=opts, ranges=ranges,
-                                       scene_start=st.scene_start, retime=st.retime)
+                                       scene_start=scene_start(st, info), retime=st.retime)
     st.status = report.summary()[len("facecore: "):]
     report.notes = info.notes + targets.notes
     return report

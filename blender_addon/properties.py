@@ -61,7 +61,9 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
     use_frame_range: BoolProperty(name="Limit frames", default=False)
     frame_start: IntProperty(name="Start", default=0, min=0, description="First clip frame to apply")
     frame_end: IntProperty(name="End", default=250, min=0, description="Last clip frame to apply (inclusive)")
-    scene_start: IntProperty(name="Scene start", default=1, description="Scene frame of the first applied clip frame")
+    scene_start: IntProperty(name="Scene start", default=1,
+                             description="Scene frame of the first applied clip frame (with a Movie Clip as "
+                                         "the input, the keys follow the clip's own placement instead)")
     retime: BoolProperty(name="Retime to scene fps", default=True,
                          description="Place keys at the clip's timing when the scene's frame rate differs "
                                      "from the clip's (otherwise one scene frame per clip frame)")

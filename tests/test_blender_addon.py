@@ -266,3 +266,27 @@ def test_preview_draw_callback_maps_landmarks_to_the_region(addon, tmp_path, mon
     drawn.clear()
     preview._draw()
     assert not drawn
+
+
+def test_movie_clip_input_keys_follow_the_clip_placement(addon, tmp_path, monkeypatch):
+    bpy = addon
+    from facecore_blender import trackjob
+
+    monkeypatch.setattr(trackjob, "track_command", _fake_command(tmp_path, 0.0))
+    assert bpy.ops.facecore.create_demo_avatar() == {"FINISHED"}
+    st = bpy.context.scene.facecore
+    clip = bpy.data.movieclips.load(str(_video(tmp_path)))
+    clip.frame_start = 10
+    st.clip, st.mapping = clip, "arkit"
+    assert bpy.ops.facecore.track() == {"FINISHED"} and st.track_path
+    st.track_path = ""  # Apply finds the cached track of the clip's video by itself
+    assert bpy.ops.facecore.apply() == {"FINISHED"}
+    ad = st.armature.animation_data
+    fc = [c for c in _channelbag_fcurves(ad) if c.data_path.endswith("rotation_quaternion")][0]
+    assert fc.keyframe_points[0].co[0] == 10.0  # clip frame 0 sits at scene frame 10
+
+
+def _channelbag_fcurves(ad):
+    from bpy_extras import anim_utils
+
+    return list(anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves)
