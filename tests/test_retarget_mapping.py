@@ -93,6 +93,20 @@ def test_gain_neutral_and_smoothing():
     assert np.std(np.diff(sm)) < 0.5 * np.std(np.diff(np.clip(raw, 0, 1)))
 
 
+def test_neutral_removes_a_camera_offset():
+    """A camera looking up at the performer (pitch offset a) sees H = Rx(a) W; with the neutral range the
+    head gets the performer's own rotation W back."""
+    n = 30
+    clip = make_clip(n=n)
+    a = np.radians(12.0)
+    yaw = np.radians(np.linspace(0, 30, n))
+    W = rot.euler_to_head_rotation(np.zeros(n), yaw, np.zeros(n))  # the performer turns the head
+    H = rot.euler_to_head_rotation(np.full(n, a), np.zeros(n), np.zeros(n)) @ W
+    q_cam = rot.matrix_to_quat(rot.R0_FRONTAL @ H)
+    ev = M.preset("fap", RANGES).evaluate(clip, RANGES, head_quaternion=q_cam, options=M.Options(neutral=(0, 0)))
+    np.testing.assert_allclose(rot.quat_to_matrix(ev.head), W, atol=1e-9)
+
+
 def test_arkit_preset_resolves_spellings():
     clip = make_clip(arkit=True)
     ev = M.preset("arkit").evaluate(clip)

@@ -137,7 +137,9 @@ class Options:
     * ``smoothing`` 0..1: zero-phase Gaussian smoothing of every source and the head rotation,
       sigma = ``4 * smoothing`` frames (0 = raw).
     * ``neutral``: ``(first, last)`` clip frame numbers (inclusive) of a neutral expression; their
-      per-source mean is subtracted, and the head rotation is taken relative to their mean rotation.
+      per-source mean is subtracted, and the head rotation is taken relative to their mean rotation
+      ``Hn``: ``W = Hn^T H``, which removes a fixed camera offset (a camera below or beside the face:
+      ``H = Hn W`` when the performer's neutral pose is seen as ``Hn``), as ``facecore.fap.estimate`` does.
     * ``frame_range``: ``(first, last)`` clip frame numbers (inclusive) to evaluate; None = all.
     """
 
@@ -281,7 +283,7 @@ class Mapping:
         if neutral is not None and np.isfinite(q[neutral]).all(axis=1).any():
             qn = _nanmean(q[neutral])
             qn /= np.linalg.norm(qn)
-            q = rot.quat_mul(q, rot.quat_conj(qn))
+            q = rot.quat_mul(rot.quat_conj(qn), q)  # W = Hn^T H: the camera's offset removed
         if self.head.gain != 1.0:
             q = _scale_rotation(q, self.head.gain)
         return q
