@@ -18,73 +18,80 @@ def _frames(name, n=None):
         return [f.image for _, f in zip(range(n or 10 ** 9), clip)], clip.fps
 
 
-def _nme(a, b):
-    """Mean point error normalised by the outer-eye-corner distance of ``b`` (inter-ocular NME)."""
-    iod = np.linalg.norm(b[36] - b[45])
-    return float(np.linalg.norm(a - b, axis=1).mean() / iod)
+def _nme(a, b, norm="iod"):
+    """Mean point error normalised by the outer-eye-corner distance of ``b`` (``"iod"``) or by the face size
+    ``sqrt(w h)`` of ``b``'s bounding box (``"box"``, the 300-W/Menpo convention)."""
+    if norm == "iod":
+        d = np.linalg.norm(b[36] - b[45])
+    else:
+        w, h = b.max(0) - b.min(0)
+        d = np.sqrt(w * h)
+    return float(np.linalg.norm(a - b, axis=1).mean() / d)
 
 
-@pytest.fixture(scope="module")
-def carphone_track():
-    imgs, fps = _frames("carphone")
-    h, w = imgs[0].shape[:2]
-    tr = Tracker(w, h)
-    res = [tr.process(im, index=i, time=i / fps) for i, im in enumerate(imgs)]
-    return imgs, res, tr
-
-
-def test_carphone_confidence_landmarks_and_jitter(carphone_track):
+def _track_and_detect(name):
     from facecore.landmarks import ShapePredictor
     from facecore.landmarks.detect import FaceDetector
 
-    imgs, res, tr = carphone_track
-    conf = np.array([r.confidence for r in res])
-    good = conf >= 0.35
-    print(f"carphone: confidence >= 0.35 on {100 * good.mean():.1f} % of {len(res)} frames")
-    assert good.mean() >= 0.95
-    # per-frame detection baseline: Haar box + ERT from the box on every frame
+    imgs, fps = _frames(name)
+    h, w = imgs[0].shape[:2]
+    tr = Tracker(w, h)
+    res = [tr.process(im, index=i, time=i / fps) for i, im in enumerate(imgs)]
     det, sp = FaceDetector(), ShapePredictor.load()
     base = []
     for im in imgs:
         d = det.detect(im)
-        if d:
-            b = max(d, key=lambda x: x.width).box
-            base.append(sp.predict(im, b, mode="subpixel"))
-        else:
-            base.append(None)
-    both = [i for i, r in enumerate(res) if base[i] is not None and r.status in ("ok", "reinit")]
-    print(f"carphone: per-frame detection found the face on {sum(b is not None for b in base)} of {len(res)} frames")
-    assert len(both) >= 30
-    nme = np.array([_nme(res[i].landmarks, base[i]) for i in both])
+        base.append(sp.predict(im, max(d, key=lambda x: x.width).box, mode="subpixel") if d else None)
+    return imgs, res, tr, base
 
-    def jitter(seq, idx):
-        d = [np.linalg.norm(seq[i + 1] - seq[i], axis=1).mean() / np.linalg.norm(base[i][36] - base[i][45])
-             for i in idx if i + 1 in set(idx)]
+
+@pytest.fixture(scope="module")
+def carphone_track():
+    return _track_and_detect("carphone")
+
+
+def _check_clip(name, res, base):
+    conf = np.array([r.confidence for r in res])
+    good = conf >= 0.35
+    both = [i for i, r in enumerate(res) if base[i] is not None and r.status in ("ok", "reinit")]
+    nme = np.array([_nme(res[i].landmarks, base[i]) for i in both])
+    nme_box = np.array([_nme(res[i].landmarks, base[i], "box") for i in both])
+    bset = set(both)
+
+    def jitter(get):
+        d = [np.linalg.norm(get(i + 1) - get(i), axis=1).mean() / np.linalg.norm(base[i][36] - base[i][45])
+             for i in both if i + 1 in bset]
         return float(np.median(d))
 
-    j_track = jitter({i: res[i].landmarks for i in both}, both)
-    j_det = jitter({i: base[i] for i in both}, both)
-    print(f"carphone: NME median {100 * np.median(nme):.2f} %; jitter tracker {100 * j_track:.2f} % vs "
-          f"per-frame detection {100 * j_det:.2f} % of the inter-ocular distance")
-    # 3 % of the face size; the inter-ocular (outer corners) distance is about a third of the face height,
-    # so 3 % of the face size is about 9 % inter-ocular
-    assert np.median(nme) < 0.09
-    _JITTER[:] = [j_track, j_det]
+    j_track = jitter(lambda i: res[i].landmarks)
+    j_det = jitter(lambda i: base[i])
+    print(f"{name}: confidence >= 0.35 on {100 * good.mean():.1f} % of {len(res)} frames; per-frame detection on "
+          f"{sum(b is not None for b in base)} frames; NME median {100 * np.median(nme):.2f} % IOD = "
+          f"{100 * np.median(nme_box):.2f} % of the face size; jitter tracker {100 * j_track:.2f} % vs detection "
+          f"{100 * j_det:.2f} % IOD per frame")
+    assert good.mean() >= 0.95
+    assert len(both) >= 30
+    assert np.median(nme_box) < 0.035  # regression guard; the issue's 3 % is test_landmark_agreement_3_percent
+    assert np.median(nme) < 0.06  # regression guard in inter-ocular units
+    assert j_track < j_det
+    _NME[name] = float(np.median(nme_box))
 
 
-_JITTER = []
+_NME = {}
 
 
-@pytest.mark.xfail(reason="acceptance item not met yet: tracked landmarks jitter about as much as per-frame "
-                          "detection on carphone (3.2 % vs 3.0 % IOD); needs a temporal pose prior", strict=False)
-def test_carphone_jitter_below_detection(carphone_track):
-    if not _JITTER:
-        pytest.skip("needs test_carphone_confidence_landmarks_and_jitter")
-    assert _JITTER[0] < _JITTER[1]
+def test_carphone_confidence_landmarks_and_jitter(carphone_track):
+    imgs, res, tr, base = carphone_track
+    _check_clip("carphone", res, base)
+
+
+def test_cap13_confidence_landmarks_and_jitter():
+    imgs, res, tr, base = _track_and_detect("cap13")
+    _check_clip("cap13", res, base)
 
 
 def test_results_are_complete(carphone_track):
-    _, res, tr = carphone_track
+    _, res, tr, _ = carphone_track
     r = next(r for r in res if r.status == "ok")
     assert isinstance(r, FrameResult)
     assert r.quaternion.shape == (4,) and abs(np.linalg.norm(r.quaternion) - 1) < 1e-9
@@ -152,3 +159,12 @@ def test_cli_writes_track_and_json(tmp_path):
                                                               "expression", "landmarks"}
     assert (t.status == STATUS_CODES["ok"]).sum() + (t.status == STATUS_CODES["reinit"]).sum() > 10
     assert main(["track", str(tmp_path / "missing.mp4"), "-o", str(out)]) == 2
+
+
+@pytest.mark.xfail(reason="acceptance item not met: median NME vs per-frame detection is about 3.0-3.1 % of the "
+                          "face size (5 % IOD); the jaw landmarks 5-7 and 9-11 of the model sit ~20 % IOD inside "
+                          "the detected outline (head-model jaw candidate sets)", strict=False)
+def test_landmark_agreement_3_percent(carphone_track):
+    if "carphone" not in _NME:
+        pytest.skip("needs test_carphone_confidence_landmarks_and_jitter")
+    assert max(_NME.values()) < 0.03

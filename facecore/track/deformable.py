@@ -160,17 +160,23 @@ class DeformableModel:
             out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
         return out
 
-    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.1) -> "SurfacePoints":
-        """17 pose-dependent jaw landmark points that move continuously with the pose.
+    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03) -> "SurfacePoints":
+        """17 pose-dependent jaw landmark points on the face outline, moving continuously with the pose.
 
-        The candidates of each jaw landmark (``jaw_chains[j]``, a set of vertices) are scored by the signed
-        facing ``s = n . d`` (vertex normal vs. the unit viewing ray ``d`` from the camera, camera frame; 0 on the
-        occluding contour). The landmark is a soft arg-min: the three candidates with the smallest ``|s|``
-        blended with weights ``exp(-(s / tau)^2)`` (normalised), i.e. a point of the contour region that slides
-        instead of jumping from vertex to vertex as the head turns (a hard arg-min made the jaw landmarks jitter
-        twice as much as per-frame detection).
+        A jaw landmark lies on the outline of the face in the image, so among its candidate vertices
+        (``jaw_chains[j]``, frontal vertex first) it is the one projected furthest out from the face centre
+        (mean projection of the nose bridge landmarks 27..30) along the landmark's outward direction (centre ->
+        frontal candidate). Projections are normalised image coordinates ``(x/z, y/z)`` of ``X_cam = R X + T``.
+        The three best candidates are blended with soft-max weights ``exp((score - best) / (tau * r))``
+        (``r`` = distance of the frontal candidate from the centre), so the point slides instead of jumping.
+        (Scoring by ``|n . d|`` instead picked vertices under the chin whose normals are merely perpendicular
+        to the view; 15-20 % inter-ocular errors on real video.)
         """
-        n = self.vertex_normals(V)
+        Xc = V @ R.T + T
+        z = np.maximum(Xc[:, 2], 1e-6)
+        p = Xc[:, :2] / z[:, None]
+        c = SurfacePoints(self.lm_tri[27:31], self.lm_bary[27:31]).eval(Xc)
+        c = (c[:, :2] / np.maximum(c[:, 2:3], 1e-6)).mean(axis=0)
         tri = np.empty((17, 3), np.int64)
         bary = np.zeros((17, 3))
         for j, chain in enumerate(self.jaw_chains):
@@ -178,17 +184,16 @@ class DeformableModel:
                 tri[j] = chain[0]
                 bary[j, 0] = 1.0
                 continue
-            pc = V[chain] @ R.T + T
-            d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
-            sgn = np.sum((n[chain] @ R.T) * d, axis=1)
-            order = np.argsort(np.abs(sgn))[:3]
-            w = np.exp(-np.square(sgn[order] / tau))
-            w = w / max(w.sum(), 1e-300) if w.sum() > 0 else np.eye(len(order))[0]
-            sel = np.resize(chain[order], 3)
-            ww = np.zeros(3)
-            ww[:len(order)] = w
-            tri[j] = sel
-            bary[j] = ww
+            u = p[chain[0]] - c
+            r = float(np.linalg.norm(u))
+            u = u / max(r, 1e-12)
+            score = (p[chain] - c) @ u
+            order = np.argsort(-score)[:3]
+            w = np.exp((score[order] - score[order[0]]) / max(tau * r, 1e-12))
+            w /= w.sum()
+            tri[j] = np.resize(chain[order], 3)
+            bary[j] = 0.0
+            bary[j, :len(order)] = w
         return SurfacePoints(tri, bary)
 
     _normals_cache = None

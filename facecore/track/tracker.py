@@ -71,6 +71,7 @@ class TrackerConfig:
     init_max_expression: float = 0.6  # largest expression coefficient accepted as "near neutral"
     init_patience: int = 30  # frames to wait for a good first frame before accepting any
     reinit_max_yaw_deg: float = 50.0
+    recover_by_detection: bool = True  # on a low-confidence frame also try a fresh detection + re-initialisation
     jaw_from_contour: bool = False  # fit the jaw landmarks to the nearest contour vertex instead of the chains
     min_match_fraction: float = 0.35  # interest/silhouette match rate below which the confidence is scaled down
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
@@ -233,11 +234,37 @@ class Tracker:
         with single_threaded():
             if self.tracking:
                 res = self._track(gray, index, time, timings)
+                if res is not None and res.status == "low_confidence" and self.cfg.recover_by_detection:
+                    res = self._try_recover(gray, index, time, timings, res)
             if res is None:
                 res = self._initialise(gray, index, time, timings)
         timings["total"] = _time.perf_counter() - t0
         res.timings = timings
         return res
+
+    _STATE = ("tracking", "R", "T", "R_prev", "T_prev", "a_exp", "prev_gray", "prev_pts", "prev_surf",
+              "low_count", "_jaw_points")
+
+    def _try_recover(self, gray, index, time, timings, tracked: FrameResult) -> FrameResult:
+        """On a low-confidence frame, re-initialise from a fresh detection and keep whichever is better."""
+        saved = {k: getattr(self, k) for k in self._STATE}
+        saved_kf = list(self.keyframes.frames)
+        t_sub = {}
+        alt = self._initialise(gray, index, time, t_sub)
+        if alt.status != "reinit" and np.isfinite(tracked.landmarks).all() and hasattr(self.predictor, "box_from_shape"):
+            # no detection (e.g. a rolled face for the frontal Haar cascade): restart the landmarks from the box
+            # of the tracked landmarks, with a fresh PnP and expression
+            for k, v in saved.items():
+                setattr(self, k, v)
+            box = np.asarray(self.predictor.box_from_shape(tracked.landmarks), float)
+            alt = self._initialise(gray, index, time, t_sub, boxes=[box])
+        timings["recover"] = sum(t_sub.values())
+        if alt.status == "reinit" and alt.confidence > tracked.confidence:
+            return alt
+        for k, v in saved.items():
+            setattr(self, k, v)
+        self.keyframes.frames[:] = saved_kf
+        return tracked
 
     # ------------------------------------------------------------------ results
     def _lost(self, index, time, timings, status="lost") -> FrameResult:
@@ -258,10 +285,11 @@ class Tracker:
         return r
 
     # ------------------------------------------------------------------ initialisation
-    def _initialise(self, gray, index, time, timings) -> FrameResult:
+    def _initialise(self, gray, index, time, timings, boxes=None) -> FrameResult:
         self._jaw_points = None
         t = _time.perf_counter()
-        boxes = self.detector(gray)
+        if boxes is None:
+            boxes = self.detector(gray)
         timings["detect"] = _time.perf_counter() - t
         if not boxes:
             self._reset_tracking()
