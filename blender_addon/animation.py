@@ -255,6 +255,13 @@ def apply_evaluation(ev, *, meshes=(), armature=None, head_object=None, scene=No
                 fill_fcurve(cb.fcurves.new(path, index=j, group_name=spec.bone), frames, q[:, j])
                 report.n_fcurves += 1
             report.head = f"bone '{spec.bone}' of '{armature.name}'"
+            if ev.head_offset is not None:  # pose location is in the bone's rest frame: R_rest^T d
+                loc = np.asarray(ev.head_offset, dtype=np.float64) @ rest
+                lpath = f'pose.bones["{_esc(spec.bone)}"].location'
+                for j in range(3):
+                    fill_fcurve(cb.fcurves.new(lpath, index=j, group_name=spec.bone), frames, loc[:, j])
+                    report.n_fcurves += 1
+                report.head += " (+ translation)"
     elif ev.head is not None and spec.target == "object":
         target = head_object or (keyed_meshes[0] if keyed_meshes else (meshes[0] if meshes else None))
         if target is None:
@@ -273,6 +280,13 @@ def apply_evaluation(ev, *, meshes=(), armature=None, head_object=None, scene=No
                 fill_fcurve(cb.fcurves.new("rotation_quaternion", index=j, group_name="facecore head"), frames, q[:, j])
                 report.n_fcurves += 1
             report.head = f"object '{target.name}'"
+            if ev.head_offset is not None:  # location in the parent's space: loc0 + R0 d
+                r0 = np.array(target.matrix_basis.to_3x3().normalized(), dtype=np.float64)
+                loc = np.array(target.location, dtype=np.float64)[None, :] + np.asarray(ev.head_offset) @ r0.T
+                for j in range(3):
+                    fill_fcurve(cb.fcurves.new("location", index=j, group_name="facecore head"), frames, loc[:, j])
+                    report.n_fcurves += 1
+                report.head += " (+ translation)"
     elif ev.head is None and spec.target != "none":
         report.head = "none (the clip has no head rotation)"
 

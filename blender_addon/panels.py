@@ -35,6 +35,8 @@ def draw_settings(layout, context):
         col.prop(st, "mapping_path")
     col.prop(st, "smoothing")
     col.prop(st, "gain")
+    if st.head_target != "none":
+        col.prop(st, "translation")
 
     col = layout.column(align=True)
     col.prop(st, "use_neutral")

@@ -52,6 +52,9 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
     mapping_path: StringProperty(name="Mapping file", subtype="FILE_PATH", description="Custom JSON mapping")
     smoothing: FloatProperty(name="Smoothing", default=0.0, min=0.0, max=1.0,
                              description="Temporal smoothing of the FAP stream: 0 = raw, 1 = strongest")
+    translation: FloatProperty(name="Head translation", default=0.0, min=0.0, soft_max=2.0,
+                               description="Also move the head by the tracked translation times this "
+                                           "(0 = rotation only)")
     gain: FloatProperty(name="Gain", default=1.0, min=0.0, soft_max=3.0,
                         description="Multiplies every shape key channel (expressions too subtle -> > 1)")
     use_neutral: BoolProperty(name="Neutral range", default=False,

@@ -45,9 +45,21 @@ def synthetic_track(n=40, seed=1):
     expr = np.column_stack([np.linspace(0, 1, n), np.linspace(1, 0, n), np.zeros(n)]).astype(np.float32)
     return Track(video="synthetic.mp4", fps=25.0, width=640, height=480, focal_px=800.0, frame=np.arange(n),
                  time=np.arange(n) / 25.0, status=status, confidence=np.full(n, 0.9, np.float32), quaternion=q,
-                 rotation_deg=eul, translation=np.tile([0, 0, 600.0], (n, 1)),
+                 rotation_deg=eul, translation=translation(n),
                  expression=expr, identity=np.zeros(4, np.float32),
                  landmarks=np.zeros((n, 68, 2), np.float32), expression_names=names), H
+
+
+def translation(n):
+    """(n, 3) camera-frame head positions, mm: sideways, vertical and depth motion."""
+    t = np.arange(n)
+    return np.column_stack([30 * np.sin(t / 6), 10 * np.cos(t / 5), 600 + 2.0 * t])
+
+
+def avatar_offset(T, ref):
+    """Camera-frame mm -> Blender avatar-frame metres (x right = avatar +X, y down = -Z, z away = +Y)."""
+    d = T - ref
+    return np.array([d[0], d[2], -d[1]]) * 1e-3
 
 
 def world_rotation(bpy, rig, bone):
@@ -188,7 +200,7 @@ def test_rigify_style_rig_gives_same_world_rotation(bpy_clean, tmp_path):
                                    "head": {"target": "bone", "bone": "DEF-head"}}))
     out = tmp_path / "out.blend"
     assert cli(["retarget", str(tmp_path / "take.npz"), "--avatar", str(tmp_path / "rigify.blend"),
-                "--out", str(out), "--mapping", str(mapping)]) == 0
+                "--out", str(out), "--mapping", str(mapping), "--translation", "1"]) == 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
     rig = bpy.data.objects["RIG"]
     # bone axes differ from the world axes: the local quaternion is not the world rotation ...
@@ -196,9 +208,14 @@ def test_rigify_style_rig_gives_same_world_rotation(bpy_clean, tmp_path):
     local = np.array(rig.pose.bones["DEF-head"].rotation_quaternion.to_matrix())
     assert np.abs(local - rot.head_to_blender(H[39])).max() > 0.1
     # ... but the world-space head rotation is the tracked one
+    T = translation(40)
+    pb = rig.pose.bones["DEF-head"]
     for f in (1, 10, 25, 40):
         bpy.context.scene.frame_set(f)
         np.testing.assert_allclose(world_rotation(bpy, rig, "DEF-head"), rot.head_to_blender(H[f - 1]), atol=1e-4)
+        # --translation 1: the bone's head moves like the performer's head, relative to the first frame
+        moved = np.array(rig.matrix_world @ pb.head) - np.array(rig.matrix_world @ pb.bone.head_local)
+        np.testing.assert_allclose(moved, avatar_offset(T[f - 1], T[0]), atol=1e-5)
 
 
 def test_mesh_only_avatar_gets_object_level_rotation(bpy_clean, tmp_path):
@@ -210,18 +227,25 @@ def test_mesh_only_avatar_gets_object_level_rotation(bpy_clean, tmp_path):
     track.save(tmp_path / "take.npz")
     out = tmp_path / "out.blend"
     assert cli(["retarget", str(tmp_path / "take.npz"), "--avatar", str(tmp_path / "mesh.blend"),
-                "--out", str(out), "--mapping", "arkit", "--report", str(tmp_path / "r.json")]) == 0
+                "--out", str(out), "--mapping", "arkit", "--report", str(tmp_path / "r.json"),
+                "--translation", "2", "--neutral", "0", "3"]) == 0
     rep = json.loads((tmp_path / "r.json").read_text())
-    assert rep["apply"]["head"] == "object 'facecore_head'"
+    assert rep["apply"]["head"] == "object 'facecore_head' (+ translation)"
     assert any("object level" in n for n in rep["notes"])
     bpy.ops.wm.open_mainfile(filepath=str(out))
     ob = bpy.data.objects["facecore_head"]
     R0 = np.array(__import__("mathutils").Euler((0.0, 0.0, 0.4)).to_matrix())
+    T = translation(40)
+    ref = T[:4].mean(axis=0)  # --neutral 0 3
+    H0 = np.mean(rot.matrix_to_quat(H[:4]), axis=0)
+    Hn = rot.quat_to_matrix(H0 / np.linalg.norm(H0))
     for f in (1, 13, 40):
         bpy.context.scene.frame_set(f)
         Rw = np.array(ob.matrix_world.to_3x3())
-        # the object turns by the head rotation in its own (avatar) frame
-        np.testing.assert_allclose(R0.T @ Rw, rot.head_to_blender(H[f - 1]), atol=1e-4)
+        # the object turns by the head rotation (relative to the neutral frames) in its own avatar frame
+        np.testing.assert_allclose(R0.T @ Rw, rot.head_to_blender(Hn.T @ H[f - 1]), atol=1e-4)
+        # and moves by 2 x the tracked translation, expressed in its (turned) parent frame
+        np.testing.assert_allclose(np.array(ob.location), R0 @ (2 * avatar_offset(T[f - 1], ref)), atol=1e-5)
 
 
 def test_missing_half_the_keys_are_listed_and_the_rest_applied(bpy_clean, tmp_path):

@@ -69,6 +69,8 @@ def _retarget_args(args, src: Path, out_dir: Path, name: str) -> list[str]:
         cmd += ["--frames", *map(str, args.frames)]
     if args.track_end:
         cmd += ["--track-end", str(args.track_end)]
+    if args.translation:
+        cmd += ["--translation", str(args.translation)]
     return cmd
 
 
@@ -167,7 +169,7 @@ def run(args) -> int:
         mapping_id += "|" + hashlib.sha1(Path(args.mapping).read_bytes()).hexdigest()
     settings = [str(avatar.resolve()), str(a.st_mtime_ns), mapping_id, args.export or "", str(args.smoothing),
                 str(args.gain), str(args.neutral), str(args.frames), str(args.start), str(args.head), str(args.bone),
-                str(args.track_end)]
+                str(args.track_end), str(args.translation)]
     progress = _Progress(len(srcs))
     t0 = time.perf_counter()
     results: dict[int, dict] = {}

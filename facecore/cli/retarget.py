@@ -41,6 +41,8 @@ def add_apply_options(p):
                    help="clip frames of a neutral expression (subtracted)")
     p.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), help="clip frames to apply")
     p.add_argument("--start", type=int, default=1, help="scene frame of the first applied frame (default 1)")
+    p.add_argument("--translation", type=float, default=0.0, metavar="SCALE",
+                   help="also move the head by the tracked translation times SCALE (default 0 = rotation only)")
 
 
 def options_from_args(args):
@@ -51,7 +53,9 @@ def options_from_args(args):
         raise UserError(f"--smoothing must be in 0..1, got {args.smoothing}")
     if args.gain < 0:
         raise UserError(f"--gain must be >= 0, got {args.gain}")
-    return Options(gain=args.gain, smoothing=args.smoothing,
+    if args.translation < 0:
+        raise UserError(f"--translation must be >= 0, got {args.translation}")
+    return Options(gain=args.gain, smoothing=args.smoothing, translation=args.translation,
                    neutral=tuple(args.neutral) if args.neutral else None,
                    frame_range=tuple(args.frames) if args.frames else None)
 

@@ -141,12 +141,15 @@ class Options:
       ``Hn``: ``W = Hn^T H``, which removes a fixed camera offset (a camera below or beside the face:
       ``H = Hn W`` when the performer's neutral pose is seen as ``Hn``), as ``facecore.fap.estimate`` does.
     * ``frame_range``: ``(first, last)`` clip frame numbers (inclusive) to evaluate; None = all.
+    * ``translation``: scale of the head *translation* (0 = off, 1 = the performer's motion 1:1), taken
+      from the track relative to the neutral frames' mean (else the first tracked frame).
     """
 
     gain: float = 1.0
     smoothing: float = 0.0
     neutral: tuple[int, int] | None = None
     frame_range: tuple[int, int] | None = None
+    translation: float = 0.0
 
 
 @dataclass
@@ -160,6 +163,7 @@ class Evaluation:
     head_spec: HeadSpec
     clamps: dict[str, tuple[float | None, float | None]] = field(default_factory=dict)
     missing_sources: list[str] = field(default_factory=list)  # sources the clip lacks (channels all NaN)
+    head_offset: np.ndarray | None = None  # (F, 3) head translation, metres, Blender avatar frame, or None
 
     def shape_keys(self) -> dict[str, np.ndarray]:
         return {t[4:]: v for t, v in self.channels.items() if t.startswith("key:")}
@@ -192,12 +196,17 @@ class Mapping:
     # -- evaluation -------------------------------------------------------------------------------
 
     def evaluate(self, clip, ranges: dict[int, tuple[float, float]] | None = None,
-                 head_quaternion: np.ndarray | None = None, options: Options | None = None) -> Evaluation:
+                 head_quaternion: np.ndarray | None = None, options: Options | None = None,
+                 head_translation: np.ndarray | None = None) -> Evaluation:
         """Evaluate every channel on ``clip`` (a ``FapClip``).
 
         ``ranges``: FAP number -> (lower, upper) FDT range in FAP units, needed by ``fap.*`` sources.
         ``head_quaternion``: optional (F, 4) track quaternions (camera frame, ``X_cam = R X_head + T``),
         aligned with ``clip.frames``; used for the head rotation instead of FAPs 48-50 when given.
+        ``head_translation``: optional (F, 3) track translations T (mm, camera frame), used when
+        ``options.translation > 0``: ``Evaluation.head_offset`` = the displacement from the neutral (or
+        first tracked) position in the avatar frame, metres: camera (x right, y down, z away) ->
+        avatar (+X = its left = the camera's right, +Z up, +Y backwards = away from the camera).
         """
         opts = options or Options()
         n = clip.n_frames
@@ -252,8 +261,13 @@ class Mapping:
             h = self._head_rotation(clip, head_quaternion, sigma, neutral)
             if h is not None:
                 head = rot.make_continuous(h[sel])
+        offset = None
+        if opts.translation and head_translation is not None and self.head.target != "none":
+            offset = _head_offset(np.asarray(head_translation, dtype=np.float64), neutral, sigma,
+                                  float(opts.translation), clip.n_frames, self._label())[sel]
         return Evaluation(frames=clip.frames[sel].copy(), fps=float(clip.fps), channels=channels, head=head,
-                          head_spec=self.head, clamps=clamps, missing_sources=sorted(unavailable))
+                          head_spec=self.head, clamps=clamps, missing_sources=sorted(unavailable),
+                          head_offset=offset)
 
     def _head_rotation(self, clip, head_quaternion, sigma, neutral):
         """(F, 4) head-frame quaternions, or None when the clip has no head rotation at all."""
@@ -290,6 +304,23 @@ class Mapping:
 
     def _label(self) -> str:
         return self.source_file or f"mapping '{self.name}'"
+
+
+def _head_offset(t_cam, neutral, sigma, scale, n, label):
+    """(F, 3) camera-frame mm translations -> (F, 3) avatar-frame metres relative to the reference."""
+    if t_cam.shape != (n, 3):
+        raise MappingError(f"{label}: head translations {t_cam.shape} do not match the clip's {n} frames")
+    ok = np.isfinite(t_cam).all(axis=1)
+    if not ok.any():
+        return np.full((n, 3), np.nan)
+    if sigma > 0:
+        t_cam = _smooth(t_cam, sigma)
+    if neutral is not None and (neutral & ok).any():
+        ref = t_cam[neutral & ok].mean(axis=0)
+    else:
+        ref = t_cam[np.flatnonzero(ok)[0]]
+    d = t_cam - ref
+    return np.column_stack([d[:, 0], d[:, 2], -d[:, 1]]) * 1e-3 * scale
 
 
 # -- sources ----------------------------------------------------------------------------------------
