@@ -9,7 +9,8 @@ Figures (all peers measured in the same run, same images, same boxes):
   - "same face repeated": 200 calls in a row on one face (the best case for both);
   each in wall time and in process CPU time (``time.process_time``: less disturbed when other jobs
   share the 2 cores);
-* per-face time of ``predict_many`` on the 3 faces of einstein.jpg (batched) vs dlib one by one;
+* per-face time of ``predict_many`` on the 3 faces of einstein.jpg (batched) vs dlib one by one,
+  alternating;
 * exact agreement: faces whose 68 integer points all equal dlib's;
 * Haar detection time per 640x480 frame (alt2, facecore.landmarks.detect), peer: dlib's HOG
   detector (upsample 0) on the same frames;
@@ -146,12 +147,22 @@ def run(ctx):
     ein = np.ascontiguousarray(cv2.imread(str(ctx.sample("einstein")))[:, :, ::-1])
     eboxes = [d.box for d in detector.detect(ein[:, :, ::-1].copy())]
     if len(eboxes) >= 2:
-        t_b = ctx.timeit(lambda: sp.predict_many(ein, eboxes), repeat=n_rep // 2) / len(eboxes)
         er = [dlib.rectangle(*b) for b in eboxes]
-        t_db = ctx.timeit(lambda: [dsp(ein, r) for r in er], repeat=n_rep // 2) / len(eboxes)
+        tb, tdb = [], []
+        for _ in range(n_rep // 2):  # interleaved, like the per-face figure above
+            t0 = time.perf_counter()
+            sp.predict_many(ein, eboxes)
+            t1 = time.perf_counter()
+            for r in er:
+                dsp(ein, r)
+            t2 = time.perf_counter()
+            tb.append(t1 - t0)
+            tdb.append(t2 - t1)
         rows.append({"figure": f"predict_many, {len(eboxes)} faces batched (facecore exact)",
-                     "value": t_b * 1e3, "unit": "ms/face", "peer": "dlib, one call per face",
-                     "peer_value": t_db * 1e3, "note": "einstein.jpg"})
+                     "value": statistics.median(tb) / len(eboxes) * 1e3, "unit": "ms/face",
+                     "peer": "dlib, one call per face",
+                     "peer_value": statistics.median(tdb) / len(eboxes) * 1e3,
+                     "note": "einstein.jpg, batch and dlib calls alternating, median"})
     same = sum(np.array_equal(sp.predict(i, b), _dlib_pts(dsp, i, b)) for i, b in faces)
     rows.append({"figure": "faces with output identical to dlib (exact mode)", "value": same,
                  "unit": "faces", "peer": "faces compared", "peer_value": len(faces)})
