@@ -542,13 +542,9 @@ class Builder:
         """Jaw-line chains, silhouette candidates and artificial contour vertices."""
         v, nb = self.mean, self.nb
         ears = np.zeros(len(v), bool)
-        # the ear proper: where the ear scale/flap/wing sliders move the skin by > 70 % of their maximum
-        for m in self.src.list("anny/data/mpfb2/targets/ears/"):
-            if not any(k in m for k in ("-scale-", "-flap-", "-wing-")):
-                continue
-            d = np.linalg.norm(self.src.dense_target(m, self.N)[self.hv], axis=1)
-            if d.max() > 0:
-                ears |= d > 0.7 * d.max()
+        # the ear proper: the MPFB2 ears UV mask (crisp; the ear sliders' support also spreads over the scalp)
+        ears = self.sample_mask("mpfb_ears.jpg") > 127
+        ears |= ears[self.mirror]
         ear_v = np.nonzero(ears)[0]
         # ear feature points: 10.1 top of the left ear, 10.3 back of the left ear (the ear proper, x > 0)
         el = ear_v[v[ear_v, 0] > 0]
