@@ -24,14 +24,14 @@ Units: pixels, millimetres, camera frame OpenCV, head frame MPEG-4, ``X_cam = R 
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from .blas import single_threaded
 from .camera import Camera
-from .confidence import LOW_CONFIDENCE
+from .confidence import LOW_CONFIDENCE, confidence
 from .deformable import DeformableModel, SurfacePoints
 from .fit import KIND_INTEREST, KIND_SEMANTIC, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame
 from .identity import IdentityAccumulator
@@ -318,9 +318,12 @@ class Tracker:
             if pts is None:
                 return self._lost(index, time, timings)
             corr = Correspondences.make(pts, lm2, KIND_SEMANTIC, self.cfg.weight_semantic)
+            # the first initialisation assumes a neutral face: identity and pose only (expression prior made
+            # rigid); a non-neutral face then shows up as a poor fit of the inner landmarks and is waited out
+            fcfg = replace(self.cfg.fit, beta_exp=self.cfg.fit.beta_exp * 1e6) if first else self.cfg.fit
             try:
                 res = fit_frame(self.model, corr, self.camera, R, T, a_exp, a_id=self.identity,
-                                fit_identity=first, neutral=None if first else self.neutral, cfg=self.cfg.fit)
+                                fit_identity=first, neutral=None if first else self.neutral, cfg=fcfg)
             except (ValueError, np.linalg.LinAlgError):
                 return self._lost(index, time, timings)
             R, T, a_exp = res.R, res.T, res.a_exp
@@ -329,10 +332,11 @@ class Tracker:
             else:
                 V = self.model.shape(neutral=self.neutral, a_exp=a_exp)
         timings["fit"] = _time.perf_counter() - t
-        if first and not waited and (np.max(a_exp) > self.cfg.init_max_expression
-                                     or res.confidence < self.cfg.low_confidence):
+        # judged on the inner landmarks: the jaw correspondences are pose-dependent and unreliable before tracking
+        conf = confidence(res.r2[17:], self.cfg.fit.T_rho)
+        if first and not waited and (np.max(a_exp) > self.cfg.init_max_expression or conf < self.cfg.low_confidence):
             return self._lost(index, time, timings)
-        if res.confidence < self.cfg.low_confidence * 0.5:
+        if conf < self.cfg.low_confidence * 0.5:
             return self._lost(index, time, timings)
         if first:
             self.identity = res.a_id
@@ -345,7 +349,7 @@ class Tracker:
         V = self._shape()
         debug = {"semantic": corr.uv} if self.cfg.debug else {}
         self._new_interest(gray, V, index, res.confidence, timings)
-        return self._result(index, time, "reinit", res.confidence, V, {"semantic": int(res.active.sum())}, debug)
+        return self._result(index, time, "reinit", conf, V, {"semantic": int(res.active.sum())}, debug)
 
     # ------------------------------------------------------------------ tracking
     def _track(self, gray, index, time, timings) -> FrameResult | None:
