@@ -162,7 +162,7 @@ def test_cli_writes_track_and_json(tmp_path):
 
 
 @pytest.mark.xfail(reason="acceptance item not met: median NME vs per-frame detection is about 3.3-3.5 % of the "
-                          "face size (5 % IOD); the jaw landmarks 5-7 and 9-11 of the model sit ~20 % IOD inside "
+                          "face size (5.5 % IOD); the jaw landmarks 5-7 and 9-11 of the model sit ~20 % IOD inside "
                           "the detected outline (head-model jaw candidate sets)", strict=False)
 def test_landmark_agreement_3_percent(carphone_track):
     if "carphone" not in _NME:

@@ -23,17 +23,28 @@ LK_PARAMS = dict(winSize=(15, 15), maxLevel=3,
 
 def detect_corners(gray: np.ndarray, mask: np.ndarray, max_corners: int = 120, quality: float = 0.01,
                    min_distance: float = 6.0) -> np.ndarray:
-    """(N, 2) float32 corners of ``gray`` inside ``mask`` (same size, nonzero = face)."""
+    """(N, 2) float32 corners of ``gray`` inside ``mask`` (same size, nonzero = face).
+
+    Only the bounding box of the mask is searched (the face is a small part of the picture), which gives the
+    same corners as a full-image search up to the quality threshold being relative to the strongest corner in
+    the box instead of the whole image.
+    """
     m = mask.astype(np.uint8) * 255 if mask.dtype != np.uint8 else mask
-    pts = cv2.goodFeaturesToTrack(gray, maxCorners=int(max_corners), qualityLevel=quality,
-                                  minDistance=float(min_distance), mask=m, blockSize=5, useHarrisDetector=False)
+    ys, xs = np.nonzero(m)
+    if len(xs) == 0:
+        return np.zeros((0, 2), np.float32)
+    x0, x1 = max(0, xs.min() - 3), min(gray.shape[1], xs.max() + 4)
+    y0, y1 = max(0, ys.min() - 3), min(gray.shape[0], ys.max() + 4)
+    pts = cv2.goodFeaturesToTrack(np.ascontiguousarray(gray[y0:y1, x0:x1]), maxCorners=int(max_corners),
+                                  qualityLevel=quality, minDistance=float(min_distance),
+                                  mask=np.ascontiguousarray(m[y0:y1, x0:x1]), blockSize=5, useHarrisDetector=False)
     if pts is None:
         return np.zeros((0, 2), np.float32)
-    return pts.reshape(-1, 2).astype(np.float32)
+    return (pts.reshape(-1, 2) + np.array([x0, y0], np.float32)).astype(np.float32)
 
 
 def track(prev_gray: np.ndarray, gray: np.ndarray, pts: np.ndarray, init: np.ndarray | None = None,
-          fb_px: float = 1.0, prev_pyr=None, pyr=None):
+          fb_px: float = 1.0):
     """Match ``pts`` (N, 2) of ``prev_gray`` into ``gray``. Returns ``(new_pts (N, 2), ok (N,) bool)``.
 
     ``init``: optional initial guesses (N, 2) in ``gray`` (e.g. projections under a predicted pose).
@@ -42,8 +53,7 @@ def track(prev_gray: np.ndarray, gray: np.ndarray, pts: np.ndarray, init: np.nda
     n = len(p0)
     if n == 0:
         return np.zeros((0, 2), np.float32), np.zeros(0, bool)
-    a = prev_gray if prev_pyr is None else prev_pyr
-    b = gray if pyr is None else pyr
+    a, b = prev_gray, gray  # (OpenCV's Python binding does not accept prebuilt pyramids)
     if init is not None:
         p1 = np.ascontiguousarray(init, np.float32).reshape(-1, 1, 2).copy()
         p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, p1, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **LK_PARAMS)
