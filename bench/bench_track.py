@@ -2,7 +2,8 @@
 
 Speed: frames per second on carphone (176x144) and cap12 (400x300), and on cap12 resized to 320x240 and
 640x480, one process. Ablation on carphone (and cap12 unless --quick): share of frames with confidence >= 0.35,
-lost frames, landmark agreement with per-frame detection (median inter-ocular NME).
+lost frames, landmark agreement with per-frame detection (median inter-ocular NME) and frame-to-frame landmark
+jitter against per-frame detection's.
 """
 
 from __future__ import annotations
@@ -84,4 +85,16 @@ def run(ctx):
             if nme:
                 rows.append({"figure": f"ablation {name} {label}: NME vs detection", "value": 100 * float(np.median(nme)),
                              "unit": "% IOD"})
+            # frame-to-frame landmark motion (median over consecutive usable frames), per-frame detection as peer
+            jt = [np.linalg.norm(res[i + 1].landmarks - res[i].landmarks, axis=1).mean()
+                  / np.linalg.norm(base[i][36] - base[i][45]) for i in range(len(res) - 1)
+                  if base[i] is not None and base[i + 1] is not None
+                  and res[i].status in ("ok", "reinit") and res[i + 1].status in ("ok", "reinit")]
+            jd = [np.linalg.norm(base[i + 1] - base[i], axis=1).mean() / np.linalg.norm(base[i][36] - base[i][45])
+                  for i in range(len(res) - 1) if base[i] is not None and base[i + 1] is not None
+                  and res[i].status in ("ok", "reinit") and res[i + 1].status in ("ok", "reinit")]
+            if jt:
+                rows.append({"figure": f"ablation {name} {label}: landmark jitter", "value": 100 * float(np.median(jt)),
+                             "unit": "% IOD/frame", "peer": "per-frame detection",
+                             "peer_value": 100 * float(np.median(jd))})
     return rows
