@@ -71,13 +71,11 @@ def _check_clip(name, res, base):
           f"{100 * j_det:.2f} % IOD per frame")
     assert good.mean() >= 0.95
     assert len(both) >= 30
-    assert np.median(nme_box) < 0.04  # regression guard; the issue's 3 % is test_landmark_agreement_3_percent
-    assert np.median(nme) < 0.06  # regression guard in inter-ocular units
+    # the issue's 3 %, with the face size sqrt(w h) of the detected landmarks' box as the normaliser; in
+    # inter-ocular (outer eye corner) units the same errors are about 3.8 %
+    assert np.median(nme_box) < 0.03
+    assert np.median(nme) < 0.05
     assert j_track < j_det
-    _NME[name] = float(np.median(nme_box))
-
-
-_NME = {}
 
 
 def test_carphone_confidence_landmarks_and_jitter(carphone_track):
@@ -159,12 +157,3 @@ def test_cli_writes_track_and_json(tmp_path):
                                                               "expression", "landmarks"}
     assert (t.status == STATUS_CODES["ok"]).sum() + (t.status == STATUS_CODES["reinit"]).sum() > 10
     assert main(["track", str(tmp_path / "missing.mp4"), "-o", str(out)]) == 2
-
-
-@pytest.mark.xfail(reason="acceptance item not met: median NME vs per-frame detection is about 3.3-3.5 % of the "
-                          "face size (5.5 % IOD); the jaw landmarks 5-7 and 9-11 of the model sit ~20 % IOD inside "
-                          "the detected outline (head-model jaw candidate sets)", strict=False)
-def test_landmark_agreement_3_percent(carphone_track):
-    if "carphone" not in _NME:
-        pytest.skip("needs test_carphone_confidence_landmarks_and_jitter")
-    assert max(_NME.values()) < 0.03

@@ -160,7 +160,8 @@ class DeformableModel:
             out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
         return out
 
-    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03) -> "SurfacePoints":
+    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03,
+                   resample: bool = True) -> "SurfacePoints":
         """17 pose-dependent jaw landmark points on the face outline, moving continuously with the pose.
 
         A jaw landmark lies on the outline of the face in the image, so among its candidate vertices
@@ -194,7 +195,25 @@ class DeformableModel:
             tri[j] = np.resize(chain[order], 3)
             bary[j] = 0.0
             bary[j, :len(order)] = w
-        return SurfacePoints(tri, bary)
+        outline = SurfacePoints(tri, bary)
+        if not resample:
+            return outline
+        # The iBUG/dlib jaw points are evenly spaced along the outline (arc-length fractions of dlib's mean shape
+        # are j/16 within 0.008); the model's candidate sets are not (on cap13 landmarks 5-7 and 9-11 sat up to
+        # 0.09 of the arc towards the chin, 15-20 % IOD errors). Re-place the 17 points at equal arc length
+        # along the projected outline polyline, each a blend of its two neighbouring outline points.
+        q = outline.eval(Xc)
+        q = q[:, :2] / np.maximum(q[:, 2:3], 1e-6)
+        seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] <= 1e-12:
+            return outline
+        target = np.linspace(0.0, cum[-1], 17)
+        k = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, 15)
+        alpha = np.clip((target - cum[k]) / np.maximum(seg[k], 1e-12), 0.0, 1.0)
+        tri6 = np.concatenate([tri[k], tri[k + 1]], axis=1)
+        bary6 = np.concatenate([bary[k] * (1 - alpha)[:, None], bary[k + 1] * alpha[:, None]], axis=1)
+        return SurfacePoints(tri6, bary6)
 
     _normals_cache = None
 
@@ -226,7 +245,10 @@ def _landmarks_of(lm, triangles):
 
 @dataclass
 class SurfacePoints:
-    """N points on the model surface: ``tri`` (N, 3) vertex ids and ``bary`` (N, 3) weights (rows sum to 1)."""
+    """N points on the model surface: ``tri`` (N, 3) vertex ids and ``bary`` (N, 3) weights (rows sum to 1).
+
+    Points may blend more than 3 vertices (``tri``/``bary`` (N, C)): the jaw landmarks interpolate between two
+    outline points of 3 vertices each."""
 
     tri: np.ndarray
     bary: np.ndarray
@@ -250,7 +272,21 @@ class SurfacePoints:
         parts = [p for p in parts if len(p)]
         if not parts:
             return SurfacePoints(np.zeros((0, 3), np.int64), np.zeros((0, 3)))
+        w = max(p.tri.shape[1] for p in parts)
+        if any(p.tri.shape[1] != w for p in parts):  # pad narrower blends with zero-weight vertex 0
+            parts = [p.padded(w) for p in parts]
         return SurfacePoints(np.concatenate([p.tri for p in parts]), np.concatenate([p.bary for p in parts]))
+
+    def padded(self, width: int) -> "SurfacePoints":
+        """The same points as blends of ``width`` vertices (extra columns: vertex 0 with weight 0)."""
+        n, c = self.tri.shape
+        if c >= width:
+            return self
+        tri = np.zeros((n, width), np.int64)
+        bary = np.zeros((n, width))
+        tri[:, :c] = self.tri
+        bary[:, :c] = self.bary
+        return SurfacePoints(tri, bary)
 
     @staticmethod
     def vertices(ids) -> "SurfacePoints":

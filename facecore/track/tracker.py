@@ -69,6 +69,7 @@ class TrackerConfig:
     init_max_yaw_deg: float = 25.0
     init_max_pitch_deg: float = 30.0
     init_max_expression: float = 0.6  # largest expression coefficient accepted as "near neutral"
+    init_T_scale: float = 4.0  # robust threshold factor of the first (identity) fit
     init_patience: int = 30  # frames to wait for a good first frame before accepting any
     reinit_max_yaw_deg: float = 50.0
     recover_by_detection: bool = True  # on a low-confidence frame also try a fresh detection + re-initialisation
@@ -320,7 +321,10 @@ class Tracker:
             corr = Correspondences.make(pts, lm2, KIND_SEMANTIC, self.cfg.weight_semantic)
             # the first initialisation assumes a neutral face: identity and pose only (expression prior made
             # rigid); a non-neutral face then shows up as a poor fit of the inner landmarks and is waited out
-            fcfg = replace(self.cfg.fit, beta_exp=self.cfg.fit.beta_exp * 1e6) if first else self.cfg.fit
+            # The threshold is widened (init_T_scale) so that the jaw points of a face wider or narrower than the
+            # mean still take part in the identity fit instead of being rejected as outliers.
+            fcfg = (replace(self.cfg.fit, beta_exp=self.cfg.fit.beta_exp * 1e6,
+                            T_rho=self.cfg.fit.T_rho * self.cfg.init_T_scale) if first else self.cfg.fit)
             try:
                 res = fit_frame(self.model, corr, self.camera, R, T, a_exp, a_id=self.identity,
                                 fit_identity=first, neutral=None if first else self.neutral, cfg=fcfg)
