@@ -157,3 +157,26 @@ def test_cli_writes_track_and_json(tmp_path):
                                                               "expression", "landmarks"}
     assert (t.status == STATUS_CODES["ok"]).sum() + (t.status == STATUS_CODES["reinit"]).sum() > 10
     assert main(["track", str(tmp_path / "missing.mp4"), "-o", str(out)]) == 2
+
+
+def test_hand_over_face_lowers_confidence_and_recovers():
+    """cap13 with a skin-coloured ellipse over nose, mouth and jaw for 30 frames (placed from a clean run)."""
+    imgs, _ = _frames("cap13", 170)
+    h, w = imgs[0].shape[:2]
+    clean = Tracker(w, h)
+    r0 = [clean.process(im, index=i) for i, im in enumerate(imgs)]
+    occ = [im.copy() for im in imgs]
+    for i in range(100, 130):
+        lm = r0[i].landmarks
+        c = lm[30:36].mean(0)
+        r = np.linalg.norm(lm[0] - lm[16]) * 0.55
+        cv2.ellipse(occ[i], (int(c[0]), int(c[1] + 0.3 * r)), (int(r), int(0.8 * r)), 0, 0, 360, (120, 150, 200), -1)
+    tr = Tracker(w, h)
+    res = [tr.process(im, index=i) for i, im in enumerate(occ)]
+    c_occ = np.mean([r.confidence for r in res[100:130]])
+    c_clean = np.mean([r0[i].confidence for i in range(100, 130)])
+    print(f"hand over the face: mean confidence {c_occ:.2f} (clean {c_clean:.2f}); statuses "
+          + "".join(r.status[0] for r in res[100:130]))
+    assert c_occ < c_clean - 0.08
+    assert any(r.status in ("low_confidence", "reinit", "lost") for r in res[100:130])
+    assert all(r.status in ("ok", "reinit") and r.confidence >= 0.35 for r in res[140:170])
