@@ -55,6 +55,7 @@ class TrackerConfig:
     principal_point: tuple[float, float] | None = None
     fit: FitConfig = field(default_factory=lambda: FitConfig(beta_exp=4.0, beta_id=4.0, max_iters=6,
                                                                 pose_iters=4, exp_temporal=2.0, shape_iters=2,
+                                                                tol_deg=0.05, tol_mm=0.1,
                                                                 unit_mm=5.0))
     use_silhouette: bool = True
     use_interest: bool = True
