@@ -50,6 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
+# Apple's 52 blendshape names, canonical camelCase, in documentation order (the table lives in facecore.fap.arkit).
+from facecore.fap.arkit import NAMES as ARKIT_NAMES
+
 from . import rotation as rot
 from .names import canonical
 
@@ -57,18 +60,6 @@ HEAD_FAPS = (48, 49, 50)  # head_pitch, head_yaw, head_roll (AU)
 HEAD_TARGETS = ("bone", "object", "none")
 AXES = ("x", "y", "z")
 
-# Apple's 52 blendshape names (ARFaceAnchor.BlendShapeLocation, documentation order), canonical camelCase.
-ARKIT_NAMES = (
-    "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft", "eyeSquintLeft",
-    "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",
-    "eyeSquintRight", "eyeWideRight", "jawForward", "jawLeft", "jawRight", "jawOpen", "mouthClose",
-    "mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight", "mouthSmileLeft", "mouthSmileRight",
-    "mouthFrownLeft", "mouthFrownRight", "mouthDimpleLeft", "mouthDimpleRight", "mouthStretchLeft",
-    "mouthStretchRight", "mouthRollLower", "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper",
-    "mouthPressLeft", "mouthPressRight", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthUpperUpLeft",
-    "mouthUpperUpRight", "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
-    "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "noseSneerLeft", "noseSneerRight", "tongueOut",
-)
 PRESETS = ("fap", "arkit")
 
 
