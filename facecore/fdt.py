@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecore.paths import PACKAGE_DATA
+from facecore.paths import PACKAGE_DATA, read_package_npz
 
 FDT_FILE = PACKAGE_DATA / "fdt_table.npz"
 AU = 1e-5  # radians per angle unit
@@ -218,14 +218,7 @@ class FDT:
 
 @functools.lru_cache(maxsize=2)
 def _read(path: str) -> dict:
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: FDT missing; build it with `python -m fdt.build_fdt`")
-    with np.load(p, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    for a in data.values():
-        a.setflags(write=False)  # shared between load() calls
-    return data
+    return read_package_npz(path, "FDT missing; build it with `python -m fdt.build_fdt`")
 
 
 def load(path: str | Path | None = None) -> FDT:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecore.paths import PACKAGE_DATA
+from facecore.paths import PACKAGE_DATA, read_package_npz
 
 MODEL_FILE = PACKAGE_DATA / "head_model.npz"
 RESOLUTIONS = ("full", "tracking")
@@ -219,12 +219,10 @@ def _normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=4)
 def _read(path: str) -> dict:
     p = Path(path)
-    if not p.exists():
-        raise ModelError(f"{p}: head model missing; build it with `python -m fdt.build_model`")
-    with np.load(p, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    for a in data.values():
-        a.setflags(write=False)  # shared between load() calls
+    try:
+        data = read_package_npz(p, "head model missing; build it with `python -m fdt.build_model`")
+    except FileNotFoundError as exc:
+        raise ModelError(str(exc)) from None
     if int(np.asarray(data.get("format_version", -1)).reshape(-1)[0]) != 1:
         raise ModelError(f"{p}: unsupported format_version {data.get('format_version')}")
     return data

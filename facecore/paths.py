@@ -24,3 +24,21 @@ def cache_dir(*parts: str) -> Path:
     path = base.joinpath(*parts)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def read_package_npz(path: str | Path, missing: str) -> dict:
+    """All arrays of a package-data ``.npz`` at ``path``, made read-only (callers cache and share them).
+
+    ``missing`` is the sentence of the FileNotFoundError raised (after the path) when the file is absent,
+    e.g. how to build it.
+    """
+    import numpy as np
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: {missing}")
+    with np.load(p, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    for a in data.values():
+        a.setflags(write=False)
+    return data
