@@ -56,12 +56,19 @@ def test_fapu_values(m, f):
         ffdt.fapu(m, m.mean * [1, -1, 1])
 
 
-@pytest.mark.parametrize("fap", list(range(3, 69)))
+# FAPs 3-68 without a displacement field: eyeball/head rotations and eyeball thrust (described as rigid
+# motions in fdt.rotations / fdt.translations), pupil dilation (a texture effect) and the tongue.
+NO_FIELD = {23, 24, 25, 26, 27, 28, 29, 30, 43, 44, 45, 46, 47, 48, 49, 50}
+
+
+def test_exactly_the_non_geometric_faps_lack_a_field(f):
+    assert set(range(3, 69)) - set(f.fap_ids.tolist()) == NO_FIELD
+
+
+@pytest.mark.parametrize("fap", sorted(set(range(3, 69)) - NO_FIELD))
 def test_fap_moves_its_feature_point_only(m, f, fap):
     """Acceptance: FAP k at value v moves its FP by v x FAPU along its direction within 10 %, and the other
     FAPs' feature points by less than 20 % of that."""
-    if fap not in f.fap_ids:
-        pytest.skip(f"FAP {fap} has no displacement field (rotation/texture/tongue)")
     k = f.index(fap)
     for v in (f.ranges[k][1], 0.5 * f.ranges[k][1], f.ranges[k][0]):
         if v == 0:
