@@ -73,14 +73,6 @@ def _log(*a):
     print("build_addon:", *a, file=sys.stderr, flush=True)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -93,13 +85,22 @@ def _facecore_version() -> str:
     return m.group(1)
 
 
-def _cache_dir() -> Path:
+def _facecore_paths():
+    """facecore.paths from this checkout (the build may run before facecore is installed)."""
     sys.path.insert(0, str(REPO))
     try:
-        from facecore.paths import cache_dir
+        import facecore.paths
     finally:
         sys.path.pop(0)
-    return cache_dir("addon-wheels")
+    return facecore.paths
+
+
+def _cache_dir() -> Path:
+    return _facecore_paths().cache_dir("addon-wheels")
+
+
+def _sha256(path: Path) -> str:
+    return _facecore_paths().sha256_file(path)
 
 
 def find_blender_ext(explicit: str | None = None) -> Path:

@@ -8,6 +8,7 @@ cannot be rebuilt: deleting the cache only costs time.
 from __future__ import annotations
 
 import os
+import hashlib
 from pathlib import Path
 
 PACKAGE_DATA = Path(__file__).resolve().parent / "data"
@@ -42,3 +43,12 @@ def read_package_npz(path: str | Path, missing: str) -> dict:
     for a in data.values():
         a.setflags(write=False)
     return data
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecore.paths import cache_dir
+from facecore.paths import cache_dir, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -201,14 +201,6 @@ def _sample(name: str) -> Sample:
 
 def _root() -> Path:
     return cache_dir("samples")
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _files(sample: Sample) -> list[tuple[str, str]]:

@@ -9,7 +9,6 @@ own left (checked with ``helper-l-eye`` at x > 0 and the ``l`` flags of ``hm08.m
 from __future__ import annotations
 
 import gzip
-import hashlib
 import subprocess
 import sys
 import zipfile
@@ -17,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from facecore.paths import sha256_file
 
 WHEEL_NAME = "anny-0.6.2-py3-none-any.whl"
 WHEEL_SPEC = "anny==0.6.2"
@@ -29,14 +30,6 @@ SEGMENTATION_YAML = "anny/data/segmentation/body_parts_segmentation.yaml"
 
 class SourceError(RuntimeError):
     """The source wheel is missing, corrupt or not what the build expects."""
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def fetch_wheel(cache: Path | None = None) -> Path:
