@@ -30,6 +30,8 @@ import cv2
 import numpy as np
 
 from .blas import single_threaded
+from .calibration import inner_landmarks
+from .priors import observable_exp_sigma
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence
 from .deformable import DeformableModel, SurfacePoints
@@ -53,7 +55,7 @@ class TrackerConfig:
     fov_deg: float | None = None  # horizontal FOV for the default focal length (camera.DEFAULT_FOV_DEG)
     focal_px: float | None = None  # overrides fov_deg
     principal_point: tuple[float, float] | None = None
-    fit: FitConfig = field(default_factory=lambda: FitConfig(beta_exp=4.0, beta_id=4.0, max_iters=6,
+    fit: FitConfig = field(default_factory=lambda: FitConfig(beta_exp=4.0, beta_id=64.0, max_iters=6,
                                                                 pose_iters=4, exp_temporal=2.0, shape_iters=2,
                                                                 tol_deg=0.05, tol_mm=0.1,
                                                                 unit_mm=5.0))
@@ -66,6 +68,7 @@ class TrackerConfig:
     silhouette_step_px: float = 5.0
     weight_semantic: float = 1.0
     weight_silhouette: float = 0.5
+    weight_jaw: float = 0.3  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
     weight_interest: float = 1.0
     init_max_yaw_deg: float = 25.0
     init_max_pitch_deg: float = 30.0
@@ -74,6 +77,8 @@ class TrackerConfig:
     init_patience: int = 30  # frames to wait for a good first frame before accepting any
     reinit_max_yaw_deg: float = 50.0
     recover_by_detection: bool = True  # on a low-confidence frame also try a fresh detection + re-initialisation
+    exp_observability_floor: float | None = 0.05  # per-unit expression priors from observability; None = off
+    calibrated_landmarks: bool = False  # inner landmarks from facecore/data/landmark_calibration.npz
     jaw_from_contour: bool = False  # fit the jaw landmarks to the nearest contour vertex instead of the chains
     min_match_fraction: float = 0.35  # interest/silhouette match rate below which the confidence is scaled down
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
@@ -151,13 +156,15 @@ class Tracker:
             from facecore import model as head_model
 
             model = DeformableModel.from_head_model(head_model.load(resolution="tracking"))
+        if self.cfg.exp_observability_floor is not None:  # per-unit priors (facecore.track.priors)
+            model = replace(model, exp_sigma=observable_exp_sigma(model, self.cfg.exp_observability_floor))
         self.model = model
         self.camera = Camera.for_image(width, height, focal_px=self.cfg.focal_px, fov_deg=self.cfg.fov_deg,
                                        principal_point=self.cfg.principal_point)
         self.predictor = predictor if predictor is not None else _default_predictor()
         self.detector = detector if detector is not None else _default_detector()
         self.rng = np.random.default_rng(self.cfg.seed)
-        self.inner = SurfacePoints(model.lm_tri[17:], model.lm_bary[17:])
+        self.inner = inner_landmarks(model, calibrated=self.cfg.calibrated_landmarks)
         face_tri = ~model.artificial[model.triangles].any(axis=1)
         self.face_triangles = face_tri
         self.keyframes = KeyframeStore()
@@ -320,6 +327,7 @@ class Tracker:
             if pts is None:
                 return self._lost(index, time, timings)
             corr = Correspondences.make(pts, lm2, KIND_SEMANTIC, self.cfg.weight_semantic)
+            corr.weight[:17] *= self.cfg.weight_jaw
             # the first initialisation assumes a neutral face: identity and pose only (expression prior made
             # rigid); a non-neutral face then shows up as a poor fit of the inner landmarks and is waited out
             # The threshold is widened (init_T_scale) so that the jaw points of a face wider or narrower than the
@@ -446,7 +454,9 @@ class Tracker:
                 if cfg.debug:
                     debug["silhouette"] = sm.uv
         timings["silhouette"] = _time.perf_counter() - t
-        sem = Correspondences.make(pts.subset(np.flatnonzero(inside)), lm[inside], KIND_SEMANTIC, cfg.weight_semantic)
+        sel = np.flatnonzero(inside)
+        sem = Correspondences.make(pts.subset(sel), lm[inside], KIND_SEMANTIC, cfg.weight_semantic)
+        sem.weight[sel < 17] *= cfg.weight_jaw
         corr = Correspondences.concat([sem, sil, interest])
         if cfg.debug:
             debug["semantic"] = sem.uv
