@@ -24,6 +24,16 @@ def _settings(context):
     return context.scene.facecore
 
 
+
+def _track_is_current(path) -> bool:
+    """A cached track made by this facecore version and head model (else it is re-tracked)."""
+    from facecore.track.trackfile import Track, TrackFileError
+
+    try:
+        return Track.load(path).is_current()
+    except TrackFileError:
+        return False
+
 class FACECORE_OT_create_demo_avatar(bpy.types.Operator):
     """Create the demo head (mesh, eyes, teeth, FAP- and ARKit-named shape keys, head bone)"""
 
@@ -108,7 +118,7 @@ class FACECORE_OT_track(bpy.types.Operator):
         except (OSError, RuntimeError, ValueError) as exc:
             raise ValueError(str(exc)) from exc
         out = trackjob.cache_path(path, bpy.data.filepath)
-        if out.is_file() and not self.force:
+        if out.is_file() and not self.force and _track_is_current(out):
             st.track_path = str(out)
             st.status = f"using cached track {out.name}"
             return None

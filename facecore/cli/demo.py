@@ -179,7 +179,8 @@ def run(args) -> int:
     elif (track_path.is_file() and not args.retrack and track_path.stat().st_mtime >= video.stat().st_mtime):
         try:
             cached = Track.load(track_path)
-            if not cached.meta.get("ground_truth") and (args.frames is None or cached.n_frames == args.frames):
+            if (not cached.meta.get("ground_truth") and cached.is_current()
+                    and (args.frames is None or cached.n_frames == args.frames)):
                 have = True
                 ledger["produced"].append(f"track: {track_path} (cached)")
         except TrackFileError:

@@ -86,7 +86,7 @@ def video_tracker(cache_path: Path, extra: list[str] | None = None):
         if cache_path.is_file() and cache_path.stat().st_mtime >= Path(video).stat().st_mtime:
             try:
                 cached = Track.load(cache_path)
-                if cached.meta.get("facecore_retarget_track_args", []) == list(extra or []):
+                if cached.is_current() and cached.meta.get("facecore_retarget_track_args", []) == list(extra or []):
                     return cached
             except TrackFileError:
                 pass

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+import facecore
+
 from .trackfile import STATUS_CODES, Track
 from .tracker import Tracker, TrackerConfig
 
@@ -40,7 +42,7 @@ def results_to_track(results, video: str, fps: float, width: int, height: int, t
         n_semantic=np.array([r.n_semantic for r in results], np.int32),
         n_silhouette=np.array([r.n_silhouette for r in results], np.int32),
         n_interest=np.array([r.n_interest for r in results], np.int32),
-        model_version=tracker.model.version, meta={"camera": cam.describe(), **(meta or {})},
+        model_version=tracker.model.version, meta={"camera": cam.describe(), "facecore_version": facecore.__version__, **(meta or {})},
     )
 
 

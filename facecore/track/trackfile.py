@@ -69,6 +69,15 @@ class Track:
         ok = np.isin(self.status, (STATUS_CODES["ok"], STATUS_CODES["reinit"]))
         return ok & (self.confidence >= min_confidence) & np.isfinite(self.quaternion).all(axis=1)
 
+    def is_current(self) -> bool:
+        """True when this track was made by this facecore version with the packaged head model, so a cached
+        track may be reused instead of re-tracking."""
+        import facecore
+        from facecore import model
+
+        return (self.meta.get("facecore_version") == facecore.__version__
+                and self.model_version == model.load("tracking").version)
+
     def validate(self, path: str | Path = "<track>") -> None:
         n = self.n_frames
         shapes = {
