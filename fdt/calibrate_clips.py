@@ -181,3 +181,22 @@ def expression_correlations(exp, names, arkit: dict) -> dict:
             ok = np.isfinite(e)
             out[k] = float(np.corrcoef(e[ok], v[ok])[0, 1]) if np.std(e[ok]) > 0 else 0.0
     return out
+
+
+def main(argv=None) -> int:
+    """``python -m fdt.calibrate_clips SEED [N_FRAMES]``: render (cache) the ``motion(N, SEED)`` clip."""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args:
+        print(main.__doc__, file=sys.stderr)
+        return 2
+    seed, n = int(args[0]), int(args[1]) if len(args) > 1 else 96
+    rot, arkit = motion(n, seed)
+    clip = render_clip(seed, rot, arkit)
+    print(f"seed {seed}: {len(clip.images)} frames, focal {clip.focal_px:.2f} px")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

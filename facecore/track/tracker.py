@@ -31,7 +31,7 @@ import numpy as np
 
 from .blas import single_threaded
 from .calibration import inner_landmarks
-from .priors import observable_exp_sigma
+from .priors import observable_exp_sigma, rigid_free_identity_basis
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence
 from .deformable import DeformableModel, SurfacePoints
@@ -78,6 +78,7 @@ class TrackerConfig:
     reinit_max_yaw_deg: float = 50.0
     recover_by_detection: bool = True  # on a low-confidence frame also try a fresh detection + re-initialisation
     exp_observability_floor: float | None = 0.05  # per-unit expression priors from observability; None = off
+    rigid_free_identity: bool = False  # identity basis without its rigid part on the inner landmarks
     calibrated_landmarks: bool = False  # inner landmarks from facecore/data/landmark_calibration.npz
     jaw_from_contour: bool = False  # fit the jaw landmarks to the nearest contour vertex instead of the chains
     min_match_fraction: float = 0.35  # interest/silhouette match rate below which the confidence is scaled down
@@ -158,6 +159,8 @@ class Tracker:
             model = DeformableModel.from_head_model(head_model.load(resolution="tracking"))
         if self.cfg.exp_observability_floor is not None:  # per-unit priors (facecore.track.priors)
             model = replace(model, exp_sigma=observable_exp_sigma(model, self.cfg.exp_observability_floor))
+        if self.cfg.rigid_free_identity:  # identity cannot tilt the face (facecore.track.priors)
+            model = replace(model, id_basis=rigid_free_identity_basis(model))
         self.model = model
         self.camera = Camera.for_image(width, height, focal_px=self.cfg.focal_px, fov_deg=self.cfg.fov_deg,
                                        principal_point=self.cfg.principal_point)
