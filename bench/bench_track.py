@@ -3,7 +3,8 @@
 Speed: frames per second on carphone (176x144) and cap12 (400x300), and on cap12 resized to 320x240 and
 640x480, one process. Ablation on carphone (and cap12 unless --quick): share of frames with confidence >= 0.35,
 lost frames, landmark agreement with per-frame detection (median inter-ocular NME) and frame-to-frame landmark
-jitter against per-frame detection's.
+jitter against per-frame detection's. Rendered ground truth: head rotation error on the demo clip
+(``facecore/data/demo/performer.mp4``, known pose, render focal length) against per-frame landmarks + PnP.
 """
 
 from __future__ import annotations
@@ -97,4 +98,41 @@ def run(ctx):
                 rows.append({"figure": f"ablation {name} {label}: landmark jitter", "value": 100 * float(np.median(jt)),
                              "unit": "% IOD/frame", "peer": "per-frame detection",
                              "peer_value": 100 * float(np.median(jd))})
+    rows += _rendered_truth()
+    return rows
+
+
+def _rendered_truth():
+    """Rotation error of the tracker and of per-frame landmarks + PnP on the demo clip (rendered, known pose)."""
+    import json
+    from pathlib import Path
+
+    import sys
+
+    from facecore import video
+
+    root = Path(__file__).resolve().parent.parent
+    if str(root) not in sys.path:  # fdt/ is a top-level package of the repository, not installed
+        sys.path.insert(0, str(root))
+    from fdt.calibrate_clips import Clip, pnp_baseline, rotation_errors, track_clip
+
+    demo = root / "facecore" / "data" / "demo"
+    truth = json.loads((demo / "performer.json").read_text())
+    with video.open(demo / "performer.mp4") as cl:
+        images = [f.image for f in cl.frames(0, None)]
+    n = min(len(images), len(truth["rotation_deg"]))
+    clip = Clip(images[:n], float(truth["focal_px"]), np.asarray(truth["rotation_deg"], float)[:n], {}, 7)
+    est, _, _ = track_clip(clip)
+    base = pnp_baseline(clip)
+    e, eb = rotation_errors(est, clip.rot_deg), rotation_errors(base, clip.rot_deg)
+    rows = [{"figure": "demo clip rotation error median", "value": float(np.nanmedian(e)), "unit": "deg",
+             "peer": "per-frame landmarks + PnP", "peer_value": float(np.nanmedian(eb)), "note": "target < 2"},
+            {"figure": "demo clip rotation error p95", "value": float(np.nanpercentile(e, 95)), "unit": "deg",
+             "peer": "per-frame landmarks + PnP", "peer_value": float(np.nanpercentile(eb, 95)), "note": "target < 5"}]
+    for k, axis in enumerate(("pitch", "yaw", "roll")):
+        d = est[:, k] - clip.rot_deg[:, k]
+        db = base[:, k] - clip.rot_deg[:, k]
+        rows.append({"figure": f"demo clip {axis} MAE", "value": float(np.nanmean(np.abs(d))), "unit": "deg",
+                     "peer": "per-frame landmarks + PnP", "peer_value": float(np.nanmean(np.abs(db))),
+                     "note": f"mean signed error {np.nanmean(d):+.2f} deg"})
     return rows
