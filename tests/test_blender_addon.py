@@ -77,7 +77,10 @@ def test_operators_registered_and_panels_draw(addon):
     assert ("operator", "facecore.track_cancel") in log
 
 
-def _synthetic_track(path, n=30):
+def _synthetic_track(path, n=30, version=None):
+    """A track as `facecore track` writes it (this facecore version and head model, unless ``version``)."""
+    import facecore
+    from facecore import model
     from facecore.retarget import rotation as rot
     from facecore.track.trackfile import Track
 
@@ -88,7 +91,8 @@ def _synthetic_track(path, n=30):
           time=np.arange(n) / 25, status=np.zeros(n, np.int8), confidence=np.ones(n, np.float32), quaternion=q,
           rotation_deg=eul, translation=np.tile([0, 0, 500.0], (n, 1)),
           expression=np.column_stack([np.linspace(0, 1, n)]).astype(np.float32), identity=np.zeros(1, np.float32),
-          landmarks=lm.astype(np.float32), expression_names=["jawOpen"]).save(path)
+          landmarks=lm.astype(np.float32), expression_names=["jawOpen"], model_version=model.load("tracking").version,
+          meta={"facecore_version": version or facecore.__version__}).save(path)
     return path
 
 
@@ -165,7 +169,9 @@ def test_track_operator_background_job_and_cache(addon, tmp_path, monkeypatch):
     assert st.track_path.endswith(".track.npz") and not st.track_running and st.track_progress == 1.0
     assert len(calls) == 1
     assert bpy.ops.facecore.track() == {"FINISHED"} and len(calls) == 1  # cached: not re-tracked
-    assert bpy.ops.facecore.track(force=True) == {"FINISHED"} and len(calls) == 2
+    _synthetic_track(st.track_path, version="0.0.0")  # a cache from another facecore version is re-tracked
+    assert bpy.ops.facecore.track() == {"FINISHED"} and len(calls) == 2
+    assert bpy.ops.facecore.track(force=True) == {"FINISHED"} and len(calls) == 3
     st.video_path = str(tmp_path / "nope.mp4")
     with pytest.raises(RuntimeError, match="nope.mp4"):
         bpy.ops.facecore.track()
