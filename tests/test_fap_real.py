@@ -105,8 +105,13 @@ def test_cap12_jaw_openings_and_wide_mouth_at_the_right_frames():
     peak = int(frames[np.nanargmax(np.where(ok, f(3), np.nan))])
     assert 280 <= peak <= 372, peak
     jaw_w = clip.arkit[:, clip.arkit_names.index("jawOpen")]
-    assert 280 <= int(frames[np.argmax(jaw_w)]) <= 372 and jaw_w.max() > 0.5
+    print(f"cap12 {start}-{end}: jawOpen max {jaw_w.max():.2f}, median wide open {np.median(jaw_w[wide_open]):.2f}, "
+          f"closed {np.median(jaw_w[closed]):.2f}")
+    # The widest opening in cap12 (frame ~300) is a moderate 'o', not a full jaw drop, so no absolute level is
+    # known; the weight must peak in the wide-open stretch and stand well clear of the closed-mouth frames.
+    assert 280 <= int(frames[np.argmax(jaw_w)]) <= 372 and jaw_w.max() > 0.3
     assert np.median(jaw_w[closed]) < 0.2
+    assert np.median(jaw_w[wide_open]) > 3 * max(np.median(jaw_w[closed]), 0.02)
     # talking with stretched lips (~174-245): the outer lip corners move outwards (53 + 54 > 0)
     stretch = f(53) + f(54)
     r_w = _r(stretch, width, ok)
