@@ -122,14 +122,15 @@ def fap_id(name: str) -> int:
     raise KeyError(f"unknown FAP name {name!r}")
 
 
-def fapu(model, shape: np.ndarray | None = None) -> dict[str, float]:
-    """The FAPU0 distances of a NEUTRAL shape (V,3) mm of ``model`` (default its mean), in mm, plus AU.
+FAPU_POINTS = ("3.1", "3.2", "3.3", "3.4", "3.5", "3.6", "9.15", "2.2", "8.3", "8.4")
+
+
+def fapu_from_points(p: dict) -> dict[str, float]:
+    """The FAPU0 distances (mm) plus AU from the positions (3,) mm, head frame, of the FPs in ``FAPU_POINTS``.
 
     IRISD0 = mean over both eyes of upper-lid minus lower-lid height (3.1-3.3, 3.2-3.4), ES0 = 3.5.x - 3.6.x,
     ENS0 = mean pupil height - 9.15.y, MNS0 = 9.15.y - 2.2.y, MW0 = 8.3.x - 8.4.x. Divide by 1024 for FAPU.
     """
-    p = dict(zip(("3.1", "3.2", "3.3", "3.4", "3.5", "3.6", "9.15", "2.2", "8.3", "8.4"),
-                 model.fp_positions(shape, ["3.1", "3.2", "3.3", "3.4", "3.5", "3.6", "9.15", "2.2", "8.3", "8.4"])))
     out = {
         "IRISD0": float(((p["3.1"][1] - p["3.3"][1]) + (p["3.2"][1] - p["3.4"][1])) / 2),
         "ES0": float(p["3.5"][0] - p["3.6"][0]),
@@ -142,6 +143,12 @@ def fapu(model, shape: np.ndarray | None = None) -> dict[str, float]:
         if k != "AU" and not val > 0:
             raise ValueError(f"FAPU {k} = {val:.3f} mm is not positive: the shape is not a neutral face")
     return out
+
+
+def fapu(model, shape: np.ndarray | None = None) -> dict[str, float]:
+    """The FAPU0 distances of a NEUTRAL shape (V,3) mm of ``model`` (default its mean), in mm, plus AU
+    (definitions: :func:`fapu_from_points`)."""
+    return fapu_from_points(dict(zip(FAPU_POINTS, model.fp_positions(shape, list(FAPU_POINTS)))))
 
 
 @dataclass(frozen=True)

@@ -148,7 +148,7 @@ def calibrate(track, model, fdt=None, method="first", min_confidence: float = 0.
     """Choose the neutral frames of ``track`` and compute S_id (mm, head frame) and the FAPUs on it.
 
     FAPUs come from ``fdt.fapu(S_id)`` when ``fdt`` provides it (the table the FDT basis was scaled
-    with), else from the model's feature points (:func:`measure_fapu0`).
+    with), else from the model's feature points (``facecore.fdt.fapu``).
     """
     K = min(track.expression.shape[1], len(model.exp_basis))
     gram = expression_gram(model.exp_basis, K) if method == "auto" else None
@@ -167,30 +167,12 @@ def calibrate(track, model, fdt=None, method="first", min_confidence: float = 0.
 
 def neutral_fapu0(model, shape: np.ndarray, fdt=None) -> dict:
     """FAPU0 distances (mm) of ``shape``: ``fdt.fapu(shape)`` when the table object has it (the
-    synthetic one), else ``facecore.fdt.fapu(model, shape)`` (the packaged table's definition), else
-    :func:`measure_fapu0`. Only the five distances are returned (no "AU")."""
+    synthetic one), else ``facecore.fdt.fapu(model, shape)`` (the packaged table's definition). Only the
+    five distances are returned (no "AU")."""
     if fdt is not None and hasattr(fdt, "fapu"):
         out = fdt.fapu(shape)
     else:
-        try:
-            from facecore import fdt as fdtmod
+        from facecore import fdt as fdtmod
 
-            out = fdtmod.fapu(model, shape)
-        except (ImportError, AttributeError):
-            out = measure_fapu0(model, shape)
+        out = fdtmod.fapu(model, shape)
     return {k: float(out[k]) for k in table.FAPU_NAMES}
-
-
-def measure_fapu0(model, shape: np.ndarray) -> dict:
-    """FAPU0 distances (mm) on ``shape`` from the model's MPEG-4 feature points (mpeg4_facts §1.2):
-    IRISD0 = mean lid gap 3.1-3.3 / 3.2-3.4, ES0 = 3.5.x - 3.6.x, ENS0 = pupil line - 9.15,
-    MNS0 = 9.15 - 2.2 (vertical), MW0 = 8.3.x - 8.4.x."""
-    names = ["3.1", "3.2", "3.3", "3.4", "3.5", "3.6", "9.15", "2.2", "8.3", "8.4"]
-    p = dict(zip(names, model.fp_positions(shape, names)))
-    return {
-        "IRISD0": float(0.5 * ((p["3.1"][1] - p["3.3"][1]) + (p["3.2"][1] - p["3.4"][1]))),
-        "ES0": float(p["3.5"][0] - p["3.6"][0]),
-        "ENS0": float(0.5 * (p["3.5"][1] + p["3.6"][1]) - p["9.15"][1]),
-        "MNS0": float(p["9.15"][1] - p["2.2"][1]),
-        "MW0": float(p["8.3"][0] - p["8.4"][0]),
-    }

@@ -71,15 +71,11 @@ class SyntheticFDT:
 
 
 def measure_fapu0(shape: np.ndarray, fp_index: dict) -> dict:
-    """The five FAPU0 distances (mm) on ``shape`` from FP vertices (mpeg4_facts §1.2)."""
-    p = {k: np.asarray(shape)[i] for k, i in fp_index.items()}
-    return {
-        "IRISD0": float(0.5 * ((p["3.1"][1] - p["3.3"][1]) + (p["3.2"][1] - p["3.4"][1]))),
-        "ES0": float(p["3.5"][0] - p["3.6"][0]),
-        "ENS0": float(0.5 * (p["3.5"][1] + p["3.6"][1]) - p["9.15"][1]),
-        "MNS0": float(p["9.15"][1] - p["2.2"][1]),
-        "MW0": float(p["8.3"][0] - p["8.4"][0]),
-    }
+    """The five FAPU0 distances (mm) on ``shape`` from FP vertices (definitions: facecore.fdt.fapu_from_points)."""
+    from facecore.fdt import fapu_from_points
+
+    out = fapu_from_points({k: np.asarray(shape)[i] for k, i in fp_index.items()})
+    return {k: v for k, v in out.items() if k != "AU"}
 
 
 def make_fdt(spacing_mm: float = 3.0, fap_ids=FAP_IDS) -> SyntheticFDT:
