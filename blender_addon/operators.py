@@ -151,27 +151,29 @@ class FACECORE_OT_track(bpy.types.Operator):
         self.report({"ERROR"}, f"facecore: {job.error}")
         return {"CANCELLED"}
 
-    def execute(self, context):
+    def _start_or_report(self, context):
+        """``(job, None)`` for a started job, else ``(None, result)``: FINISHED for a cached track, CANCELLED
+        (with the error reported) for a bad input."""
         try:
             job = self._start(context)
         except (ValueError, OSError) as exc:
             self.report({"ERROR"}, f"facecore: {exc}")
-            return {"CANCELLED"}
+            return None, {"CANCELLED"}
+        return (job, None) if job is not None else (None, {"FINISHED"})
+
+    def execute(self, context):
+        job, result = self._start_or_report(context)
         if job is None:
-            return {"FINISHED"}
+            return result
         job.wait()
         return self._finish(context, job)
 
     def invoke(self, context, event):
         if context.window is None:
             return self.execute(context)
-        try:
-            job = self._start(context)
-        except (ValueError, OSError) as exc:
-            self.report({"ERROR"}, f"facecore: {exc}")
-            return {"CANCELLED"}
+        job, result = self._start_or_report(context)
         if job is None:
-            return {"FINISHED"}
+            return result
         self._job = job
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.2, window=context.window)
