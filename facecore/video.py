@@ -86,7 +86,26 @@ class Frame:
         return self.image.shape
 
 
-class Video:
+class _Closing:
+    """Context manager and finaliser for objects with ``close()`` (the reader and the writer)."""
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown, half-built object
+            pass
+
+
+class Video(_Closing):
     """An open video file (use :func:`open`). Iterating yields :class:`Frame` from the current
     position to the end of the stream; it is a context manager that closes the file."""
 
@@ -313,17 +332,6 @@ class Video:
     def closed(self) -> bool:
         return self._cap is None
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
 
     def __repr__(self):
         w, h = self._size
@@ -345,7 +353,7 @@ def count_frames(path) -> int:
         return v.count_frames()
 
 
-class VideoWriter:
+class VideoWriter(_Closing):
     """Writes BGR (or gray) uint8 frames of one fixed size. Use :func:`writer`."""
 
     def __init__(self, path, fps: float, size, fourcc: str = "mp4v"):
@@ -389,17 +397,6 @@ class VideoWriter:
             self._w.release()
             self._w = None
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001
-            pass
 
 
 def writer(path, fps: float, size, fourcc: str = "mp4v") -> VideoWriter:
