@@ -35,7 +35,11 @@ class Clip:
     seed: int
 
 
-def _render(seed: int, rot_deg: np.ndarray, arkit: dict, out_dir: Path) -> dict:
+def _render(seed: int, rot_deg: np.ndarray, arkit: dict, out_dir: Path, *, purpose: str = "rendered clip",
+            prefix: str = "frame", action: str = "clip") -> dict:
+    """Render the head of identity ``seed`` with per-frame ``rot_deg`` ``[pitch, yaw, roll]`` degrees and ARKit
+    weights ``arkit`` (name -> (F,)) into ``out_dir/<prefix>NNNN.png`` (Workbench, ``SIZE``). Returns the file
+    names and the render camera's focal length in pixels. Runs in a process with bpy."""
     import bpy
 
     from facecore import model as hm
@@ -47,18 +51,18 @@ def _render(seed: int, rot_deg: np.ndarray, arkit: dict, out_dir: Path) -> dict:
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     scene = bpy.context.scene
-    spec = S.build_spec(_Performer(hm.load(), seed), None, source=f"rendered clip (hm08, identity seed {seed})")
+    spec = S.build_spec(_Performer(hm.load(), seed), None, source=f"{purpose} (hm08, identity seed {seed})")
     res = avatar.build(spec, scene)
     n = len(rot_deg)
     H = rotm.euler_to_head_rotation(*np.radians(rot_deg).T)
     ev = Evaluation(frames=np.arange(n), fps=24.0, channels={f"key:{k}": np.asarray(v, float) for k, v in arkit.items()},
                     head=rotm.make_continuous(rotm.matrix_to_quat(H)), head_spec=HeadSpec("bone", res.bone))
-    animation.apply_evaluation(ev, meshes=res.parts, armature=res.armature, scene=scene, action_name="clip")
+    animation.apply_evaluation(ev, meshes=res.parts, armature=res.armature, scene=scene, action_name=action)
     rnd.setup(scene, *SIZE)
     scene.frame_set(1)
     cam = rnd.frame_camera(scene, res.parts, margin=1.3)
     scene.frame_start, scene.frame_end = 1, n
-    paths = rnd.render_frames(scene, range(1, n + 1), out_dir, prefix="frame")
+    paths = rnd.render_frames(scene, range(1, n + 1), out_dir, prefix=prefix)
     return {"paths": [p.name for p in paths], "focal_px": cam.data.lens / cam.data.sensor_width * SIZE[0]}
 
 

@@ -50,32 +50,11 @@ def poses(seed: int, n: int = N_POSES) -> np.ndarray:
 
 
 def _render_identity(seed: int, rot_deg: np.ndarray, out_dir: Path) -> dict:
-    import bpy
+    """Render identity ``seed`` at the head rotations ``rot_deg`` with a neutral face (fdt.calibrate_clips)."""
+    from fdt.calibrate_clips import _render
 
-    from facecore import model as hm
-    from facecore.retarget import avatar_spec as S
-    from facecore.retarget import rotation as rotm
-    from facecore.retarget.mapping import Evaluation, HeadSpec
-    from facecore_blender import animation, avatar, render as rnd
-    from facecore_blender.democlip import _Performer
-
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-    scene = bpy.context.scene
-    perf = _Performer(hm.load(), seed)
-    spec = S.build_spec(perf, None, source=f"calibration (hm08, identity seed {seed})")
-    res = avatar.build(spec, scene)
-    n = len(rot_deg)
-    H = rotm.euler_to_head_rotation(*np.radians(rot_deg).T)
-    ev = Evaluation(frames=np.arange(n), fps=24.0, channels={},
-                    head=rotm.make_continuous(rotm.matrix_to_quat(H)), head_spec=HeadSpec("bone", res.bone))
-    animation.apply_evaluation(ev, meshes=res.parts, armature=res.armature, scene=scene, action_name="calib")
-    rnd.setup(scene, *SIZE)
-    scene.frame_set(1)
-    cam = rnd.frame_camera(scene, res.parts, margin=1.3)
-    scene.frame_start, scene.frame_end = 1, n
-    paths = rnd.render_frames(scene, range(1, n + 1), out_dir, prefix="calib")
-    focal_px = cam.data.lens / cam.data.sensor_width * SIZE[0]
-    return {"paths": [str(p) for p in paths], "focal_px": focal_px}
+    info = _render(seed, rot_deg, {}, out_dir, purpose="calibration", prefix="calib", action="calib")
+    return {"paths": [str(out_dir / name) for name in info["paths"]], "focal_px": info["focal_px"]}
 
 
 def render_set(seed: int) -> tuple[list, float, np.ndarray]:
