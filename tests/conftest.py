@@ -22,8 +22,11 @@ Markers: ``slow`` (real-data checks taking more than a few seconds; still run in
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -99,3 +102,25 @@ class _Samples:
 @pytest.fixture(scope="session")
 def samples() -> _Samples:
     return _Samples()
+
+
+@pytest.fixture
+def blender_probe(tmp_path):
+    """``run(source, *args, env=None) -> (result, user_dir)``: run the Python ``source`` (with ``REPO`` defined)
+    in a fresh process whose Blender user resources are the empty ``tmp_path/blender-user``, and return the JSON
+    it prints on a line starting ``PROBE-JSON `` plus that user folder. The process must exit 0."""
+    user_dir = tmp_path / "blender-user"
+
+    def run(source: str, *args, env: dict | None = None):
+        user_dir.mkdir(exist_ok=True)
+        e = dict(os.environ, BLENDER_USER_RESOURCES=str(user_dir), **(env or {}))
+        e.pop("PYTHONPATH", None)
+        script = tmp_path / "probe.py"
+        script.write_text(f"REPO = {str(REPO_ROOT)!r}\n" + source)
+        res = subprocess.run([sys.executable, str(script), *map(str, args)], cwd=tmp_path, env=e,
+                             capture_output=True, text=True, timeout=600)
+        line = next((ln for ln in res.stdout.splitlines() if ln.startswith("PROBE-JSON ")), None)
+        assert res.returncode == 0 and line, f"probe failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+        return json.loads(line[len("PROBE-JSON "):]), user_dir
+
+    return run

@@ -10,9 +10,7 @@ the only ``facecore`` on offer is the one in the extension's wheels.
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
 import sys
 import tomllib
 import zipfile
@@ -171,18 +169,8 @@ print("PROBE-JSON " + json.dumps(out))
 
 @pytest.mark.blender
 @pytest.mark.slow
-def test_install_enable_import_uninstall(addon_zip, tmp_path):
-    bur = tmp_path / "blender-user"
-    bur.mkdir()
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur))
-    env.pop("PYTHONPATH", None)
-    script = tmp_path / "probe.py"
-    script.write_text(f"REPO = {str(REPO)!r}\n" + _PROBE)
-    res = subprocess.run([sys.executable, str(script), str(addon_zip)], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=600)
-    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("PROBE-JSON ")), None)
-    assert res.returncode == 0 and line, f"probe failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
-    r = json.loads(line[len("PROBE-JSON "):])
+def test_install_enable_import_uninstall(addon_zip, blender_probe):
+    r, bur = blender_probe(_PROBE, addon_zip)
 
     assert r["preexisting"] == []
     assert r["install"] == ["FINISHED"]

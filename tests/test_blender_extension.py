@@ -4,9 +4,6 @@ from the bundled wheel. (Install/enable/uninstall mechanics are covered by test_
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -101,18 +98,8 @@ def addon_zip(tmp_path_factory) -> Path:
     return build_addon.build(tmp_path_factory.mktemp("dist"))
 
 
-def test_installed_extension_panels_and_operators(addon_zip, tmp_path):
-    bur = tmp_path / "blender-user"
-    bur.mkdir()
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(bur), FACECORE_CACHE=str(tmp_path / "cache"))
-    env.pop("PYTHONPATH", None)
-    script = tmp_path / "probe.py"
-    script.write_text(f"REPO = {str(REPO)!r}\n" + _PROBE)
-    res = subprocess.run([sys.executable, str(script), str(addon_zip)], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=600)
-    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("PROBE-JSON ")), None)
-    assert res.returncode == 0 and line, f"probe failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
-    r = json.loads(line[len("PROBE-JSON "):])
+def test_installed_extension_panels_and_operators(addon_zip, tmp_path, blender_probe):
+    r, bur = blender_probe(_PROBE, addon_zip, env={"FACECORE_CACHE": str(tmp_path / "cache")})
     assert r["install"] == ["FINISHED"]
     for space in ("VIEW_3D", "CLIP_EDITOR"):
         ops = [x[1] for x in r["draws"][space] if x[0] == "operator"]
