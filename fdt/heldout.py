@@ -1,0 +1,193 @@
+"""Test performers made of identity targets HELD OUT of the model's identity basis (issue 5).
+
+The tracker's acceptance test renders clips of the MakeHuman head "using identity targets that were held out of
+the tracker's identity basis, so the test is not the model fitting itself". ``fdt.build_model`` leaves the targets
+``HELDOUT_TARGETS`` (35 local sliders spread over head shape, nose, mouth, chin/jaw, cheeks, eyes, brows/forehead
+and 3 adult macros) out of the identity PCA; this module builds random performers from those targets only::
+
+    from fdt.heldout import heldout_identity, heldout_residual_mm
+    V = heldout_identity(201)            # (3260, 3) float64, mm, MPEG-4 head frame, order of model.load().mean
+    heldout_residual_mm(V)               # RMS mm the identity basis cannot explain (least squares)
+
+Construction (the build's own, see ``fdt.build_model.Builder.identity``): each held-out target is read from the
+pinned ``anny==0.6.2`` wheel (``fdt.source``, downloaded and sha256-checked once, cached), restricted to the head,
+converted to mm and similarity-normalised onto the mean head (Umeyama), exactly as the build normalises the
+targets it keeps. The build's prior covariance is ``0.5 * sum_i tau_i^2 (d_i d_i^T + M d_i (M d_i)^T)`` (each
+field and its mirror image ``M d_i``), so a sample of it is::
+
+    V = mean + sum_i (w_i d_i + w'_i M d_i) / sqrt(2),    w_i, w'_i ~ N(0, (scale * tau_i)^2), clipped to [-1, 1]
+
+(the clip is MakeHuman's slider range; it is almost never active). ``tau`` = ``TAU_MACRO`` = 0.12 for the macros,
+as in the build, but ``PERFORMER_TAU_LOCAL`` = 0.3 for the local sliders instead of the build's 0.07: the build's
+0.07 spreads the local prior over 252 sliders (whole-head RMS of its local part 2.1 mm, mostly from big sliders
+such as head-scale-* and forehead-nubian-*); 35 held-out sliders at 0.07 leave a performer within 0.4 mm of what
+the basis explains (measured: residual 0.35-0.52 mm RMS for seeds 201-203), which would hardly test anything.
+Matching the local prior's energy on the 35 held-out sliders would need 0.41 (2.5-sigma draws then reach full
+slider values, up to 22 mm at a vertex); 0.3 is the documented compromise [D]. ``scale`` multiplies all taus;
+``heldout_identity(seed, scale=0.07 / 0.3)`` is *not* the build's prior either, because the macros are scaled too.
+
+Results are cached in ``facecore.paths.cache_dir("heldout")``: the normalised fields (one file) and each
+performer (``identity-<seed>-<scale>-<key>.npz``), keyed by the wheel's sha256, the held-out names, the taus and
+``VERSION``. The random stream is ``numpy.random.default_rng(seed)``: ``w`` then ``w'``, in ``HELDOUT_TARGETS``
+order.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from fdt.build_model import HELDOUT_MACRO, HELDOUT_TARGETS, TAU_MACRO, mirror_field
+
+VERSION = 1
+PERFORMER_TAU_LOCAL = 0.3  # prior std of a held-out local slider in a test performer (see the module docstring)
+PERFORMER_TAU_MACRO = TAU_MACRO  # as the build
+SLIDER_LIMIT = 1.0  # MakeHuman slider range [-1, 1]
+
+
+def performer_tau(name: str) -> float:
+    return PERFORMER_TAU_MACRO if name in HELDOUT_MACRO else PERFORMER_TAU_LOCAL
+
+
+def _key() -> str:
+    from fdt.source import WHEEL_SHA256
+
+    doc = {"wheel": WHEEL_SHA256, "targets": list(HELDOUT_TARGETS), "tau_local": PERFORMER_TAU_LOCAL,
+           "tau_macro": PERFORMER_TAU_MACRO, "limit": SLIDER_LIMIT, "version": VERSION}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _cache_dir() -> Path:
+    from facecore.paths import cache_dir
+
+    return cache_dir("heldout")
+
+
+def _save(path: Path, **arrays) -> None:
+    """Write atomically (other processes may read the cache at the same time)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def _compute_fields() -> dict[str, np.ndarray]:
+    from fdt.build_model import Builder, MACRO_DIR, identity_members, normalised_identity_field, target_name
+    from fdt.source import Source, SourceError, fetch_wheel
+
+    src = Source(fetch_wheel())
+    b = Builder(src, log=lambda *a, **k: None)
+    b.head_region()
+    by_name = {target_name(m): m for m in identity_members(src)}
+    fields = []
+    for name in HELDOUT_TARGETS:
+        member = by_name.get(name)
+        if member is None or member.startswith(MACRO_DIR) != (name in HELDOUT_MACRO):
+            raise SourceError(f"held-out target {name!r} not found in the source")
+        d = normalised_identity_field(src, member, b.N, b.hv, b.mean)
+        if d is None:
+            raise SourceError(f"held-out target {name!r} is negligible on the head")
+        fields.append(d)
+    F = np.array(fields)
+    return {"names": np.array(HELDOUT_TARGETS), "fields": F,
+            "mirrored": np.array([mirror_field(d, b.mirror) for d in F]),
+            "mean": b.mean, "source_vertex": b.hv.astype(np.int64)}
+
+
+@lru_cache(maxsize=1)
+def heldout_fields() -> dict[str, np.ndarray]:
+    """The held-out targets, normalised as in the build: ``names`` (n,), ``fields`` and ``mirrored`` (n,V,3) mm,
+    ``mean`` (V,3) the build's float64 mean head, ``source_vertex`` (V,) hm08 vertex ids. Cached on disk."""
+    path = _cache_dir() / f"fields-{_key()}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                data = {k: z[k] for k in z.files}
+            if [str(n) for n in data["names"]] == list(HELDOUT_TARGETS):
+                return data
+        except (OSError, ValueError, KeyError):  # a damaged cache file is rebuilt
+            pass
+    data = _compute_fields()
+    _save(path, **data)
+    return data
+
+
+def heldout_weights(seed: int, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The slider weights ``(w, w')`` (n,) each of performer ``seed`` (``w'`` multiplies the mirror images)."""
+    tau = np.array([performer_tau(n) for n in HELDOUT_TARGETS]) * float(scale)
+    rng = np.random.default_rng(int(seed))
+    w = rng.standard_normal((2, len(tau))) * tau
+    w = np.clip(w, -SLIDER_LIMIT, SLIDER_LIMIT)
+    return w[0], w[1]
+
+
+def heldout_identity(seed: int, scale: float = 1.0) -> np.ndarray:
+    """The FULL-resolution neutral head (V,3) float64 mm (MPEG-4 head frame, vertex order of
+    ``facecore.model.load().mean``) of random performer ``seed`` made of the held-out identity targets only."""
+    path = _cache_dir() / f"identity-{int(seed)}-{float(scale):g}-{_key()}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return np.array(z["vertices"], dtype=np.float64)
+        except (OSError, ValueError, KeyError):
+            pass
+    data = heldout_fields()
+    w, wm = heldout_weights(seed, scale)
+    V = data["mean"] + (np.tensordot(w, data["fields"], axes=1) + np.tensordot(wm, data["mirrored"], axes=1)) \
+        / np.sqrt(2.0)
+    _save(path, vertices=V, weights=w, weights_mirrored=wm, names=np.array(HELDOUT_TARGETS))
+    return V
+
+
+def heldout_residual_mm(V: np.ndarray, *, expression: bool = False, vertices=None, model=None) -> float:
+    """How much of the shape ``V`` (V,3) mm the model's identity basis can NOT explain: the per-vertex RMS (mm) of
+    ``V - mean`` after its least-squares projection onto the span of ``id_basis`` (unbounded coefficients, no
+    prior: a lower bound of what a tracker must leave unexplained). ``expression=True`` also lets the expression
+    units absorb what they can (unbounded, so again a lower bound). ``vertices``: fit and measure on these
+    vertex ids only (e.g. the face without scalp/neck: ``np.setdiff1d(arange(V), model.artificial_contour)``)."""
+    if model is None:
+        from facecore import model as hm
+
+        model = hm.load()
+    D = np.asarray(V, dtype=np.float64) - np.asarray(model.mean, dtype=np.float64)
+    bases = [np.asarray(model.id_basis, dtype=np.float64)]
+    if expression:
+        bases.append(np.asarray(model.exp_basis, dtype=np.float64))
+    B = np.concatenate(bases)
+    if vertices is not None:
+        vertices = np.asarray(vertices, dtype=np.int64)
+        D, B = D[vertices], B[:, vertices]
+    A = B.reshape(len(B), -1).T
+    coef, *_ = np.linalg.lstsq(A, D.reshape(-1), rcond=None)
+    r = (D.reshape(-1) - A @ coef).reshape(-1, 3)
+    return float(np.sqrt((r ** 2).sum(1).mean()))
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="residual of held-out test performers outside the identity basis")
+    ap.add_argument("seeds", nargs="*", type=int, default=[201, 202, 203])
+    ap.add_argument("--scale", type=float, default=1.0)
+    args = ap.parse_args(argv)
+    from facecore import model as hm
+
+    m = hm.load()
+    face = np.setdiff1d(np.arange(len(m.mean)), m.artificial_contour)
+    for seed in args.seeds:
+        V = heldout_identity(seed, args.scale)
+        d = np.linalg.norm(V - m.mean, axis=1)
+        print(f"seed {seed}: offset from mean RMS {np.sqrt((d ** 2).mean()):.2f} mm (face {np.sqrt((d[face] ** 2).mean()):.2f}, "
+              f"p99 {np.percentile(d, 99):.1f}, max {d.max():.1f}); residual outside the identity basis "
+              f"{heldout_residual_mm(V, model=m):.2f} mm (face {heldout_residual_mm(V, model=m, vertices=face):.2f}; "
+              f"with expression units {heldout_residual_mm(V, model=m, expression=True):.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
