@@ -174,6 +174,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="residual of held-out test performers outside the identity basis")
     ap.add_argument("seeds", nargs="*", type=int, default=[201, 202, 203])
     ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--sheet", type=Path, default=None,
+                    help="also write a PNG: the mean head, then each performer, frontal and at 45 deg yaw")
     args = ap.parse_args(argv)
     from facecore import model as hm
 
@@ -186,7 +188,40 @@ def main(argv=None) -> int:
               f"p99 {np.percentile(d, 99):.1f}, max {d.max():.1f}); residual outside the identity basis "
               f"{heldout_residual_mm(V, model=m):.2f} mm (face {heldout_residual_mm(V, model=m, vertices=face):.2f}; "
               f"with expression units {heldout_residual_mm(V, model=m, expression=True):.2f})")
+    if args.sheet is not None:
+        write_sheet(args.sheet, args.seeds, args.scale)
     return 0
+
+
+def write_sheet(out: Path, seeds, scale: float = 1.0, max_mm: float = 8.0) -> None:
+    """Inspection sheet (NumPy rasteriser of fdt/raster.py): columns = the mean head, then the performers; rows =
+    frontal, 45 deg yaw, and frontal coloured by the distance from the mean head (white 0 .. red ``max_mm``)."""
+    import cv2
+
+    from facecore import model as hm
+    from fdt.raster import Camera, render
+    from fdt.render_sheet import SKIN
+
+    m = hm.load()
+    cols = []
+    for label, V in [("mean", m.mean)] + [(f"seed {s}", heldout_identity(s, scale)) for s in seeds]:
+        panels = []
+        for yaw in (0, 45):
+            cam = Camera(size=(300, 300), scale=1.25, centre=(0, -25, 0), yaw=yaw)
+            img, _ = render(cam, [(V, m.triangles, SKIN)])
+            panels.append(np.ascontiguousarray(img[:, :, ::-1]))
+        d = np.linalg.norm(V - m.mean, axis=1)
+        level = np.minimum((d[m.triangles].mean(1) / max_mm * 8).astype(int), 7)  # 8 colour bins per triangle
+        meshes = [(V, m.triangles[level == k], (255, int(255 * (1 - (k + 0.5) / 8)), int(255 * (1 - (k + 0.5) / 8))))
+                  for k in range(8) if np.any(level == k)]
+        img, _ = render(Camera(size=(300, 300), scale=1.25, centre=(0, -25, 0), yaw=0), meshes)
+        panels.append(np.ascontiguousarray(img[:, :, ::-1]))
+        cv2.putText(panels[0], label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(panels[2], f"max {d.max():.1f} mm", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        cols.append(np.vstack(panels))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), np.hstack(cols))
 
 
 if __name__ == "__main__":
