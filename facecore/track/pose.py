@@ -105,13 +105,16 @@ def quat_to_euler(q) -> np.ndarray:
 def rodrigues(w: np.ndarray) -> np.ndarray:
     """Axis-angle vector (radians) -> rotation matrix (exponential map)."""
     w = np.asarray(w, dtype=np.float64)
-    th = float(np.linalg.norm(w))
+    th = float(np.sqrt(w @ w))
     if th < 1e-12:
         K = skew(w)
         return np.eye(3) + K
-    k = w / th
-    K = skew(k)
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+    x, y, z = w / th
+    s, c1 = np.sin(th), 1.0 - np.cos(th)
+    # I + sin(th) K + (1 - cos(th)) K^2 with K = [k]_x, K^2 = k k^T - I
+    return np.array([[1.0 + c1 * (x * x - 1.0), c1 * x * y - s * z, c1 * x * z + s * y],
+                     [c1 * x * y + s * z, 1.0 + c1 * (y * y - 1.0), c1 * y * z - s * x],
+                     [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 + c1 * (z * z - 1.0)]])
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -208,15 +211,21 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
     T = np.array(T, dtype=np.float64)
     N = len(X)
     w = np.ones(N) if weights is None else np.asarray(weights, dtype=np.float64)
-    f, cx, cy = camera.focal_px, camera.cx, camera.cy
+    f, cx, cy = float(camera.focal_px), float(camera.cx), float(camera.cy)
+    ux, vy = uv[:, 0], uv[:, 1]
     lam = 1e-3
+    two_t = 2.0 * T_rho
 
     def cost_of(R, T):
-        pr = project(R, T, X, f, cx, cy)
-        u = unit_px(f, T[2], unit_mm)
-        r2 = normalised_sq(pr - uv, u)
-        r2 = np.where(np.isfinite(r2), r2, 1e12)
-        c = float((w * (rho(r2, T_rho) if robust else r2)).sum())
+        Xc = X @ R.T + T
+        z = Xc[:, 2]
+        front = z > 1e-6
+        iz = 1.0 / np.where(front, z, 1.0)
+        du = f * Xc[:, 0] * iz + cx - ux
+        dv = f * Xc[:, 1] * iz + cy - vy
+        r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
+        r2[~(front & np.isfinite(r2))] = 1e12  # behind the camera or not finite
+        c = float(w @ (np.where(r2 < T_rho, r2, two_t) if robust else r2))
         if prior is not None:
             Rp, Tp, wr, wt = prior
             c += wr * np.radians(rotation_angle_deg(Rp, R)) ** 2 + wt * float(np.sum((T - Tp) ** 2))
@@ -225,33 +234,45 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
     cost, r2 = cost_of(R, T)
     for _ in range(iters):
         inl = (r2 < T_rho) if robust else np.ones(N, bool)
-        if inl.sum() < 3:
+        n_in = int(inl.sum())
+        if n_in < 3:
             break
-        Xi = X[inl]
-        Xr = Xi @ R.T
+        Xr = X[inl] @ R.T
         Xc = Xr + T
         z = Xc[:, 2]
         if np.any(z <= 1e-6):
             break
-        u = unit_px(f, T[2], unit_mm)
-        e = np.stack([f * Xc[:, 0] / z + cx, f * Xc[:, 1] / z + cy], axis=1) - uv[inl]
+        u = float(unit_px(f, T[2], unit_mm))
+        # residuals and the Jacobian of the projection of Xc = exp(omega) R X + T wrt (omega, T), closed form:
+        # d proj / d Xc = f / z [[1, 0, -x/z], [0, 1, -y/z]], d Xc / d omega = -[Xr]_x, d Xc / d T = I
+        iz = 1.0 / z
+        fz = f * iz
+        px = Xc[:, 0] * iz
+        py = Xc[:, 1] * iz
+        e = np.empty((n_in, 2))
+        e[:, 0] = f * px + cx - ux[inl]
+        e[:, 1] = f * py + cy - vy[inl]
         e = (e / u).reshape(-1)
-        # d proj / d Xc
-        P = np.zeros((len(Xi), 2, 3))
-        P[:, 0, 0] = f / z
-        P[:, 0, 2] = -f * Xc[:, 0] / z ** 2
-        P[:, 1, 1] = f / z
-        P[:, 1, 2] = -f * Xc[:, 1] / z ** 2
-        # d Xc / d omega = -[Xr]_x ; d Xc / d T = I
-        Sx = np.zeros((len(Xi), 3, 6))
-        Sx[:, 0, 1], Sx[:, 0, 2] = Xr[:, 2], -Xr[:, 1]
-        Sx[:, 1, 0], Sx[:, 1, 2] = -Xr[:, 2], Xr[:, 0]
-        Sx[:, 2, 0], Sx[:, 2, 1] = Xr[:, 1], -Xr[:, 0]
-        Sx[:, :, 3:] = np.eye(3)
-        J = np.einsum("nij,njk->nik", P, Sx).reshape(-1, 6) / u
+        a = fz * px  # f x / z^2
+        b = fz * py
+        J = np.empty((n_in, 2, 6))
+        J[:, 0, 0] = -a * Xr[:, 1]
+        J[:, 0, 1] = fz * Xr[:, 2] + a * Xr[:, 0]
+        J[:, 0, 2] = -fz * Xr[:, 1]
+        J[:, 0, 3] = fz
+        J[:, 0, 4] = 0.0
+        J[:, 0, 5] = -a
+        J[:, 1, 0] = -fz * Xr[:, 2] - b * Xr[:, 1]
+        J[:, 1, 1] = b * Xr[:, 0]
+        J[:, 1, 2] = fz * Xr[:, 0]
+        J[:, 1, 3] = 0.0
+        J[:, 1, 4] = fz
+        J[:, 1, 5] = -b
+        J = J.reshape(-1, 6) / u
         wi = np.repeat(w[inl], 2)
-        H = J.T @ (J * wi[:, None])
-        g = J.T @ (wi * e)
+        Jw = J * wi[:, None]
+        H = J.T @ Jw
+        g = Jw.T @ e
         if prior is not None:
             Rp, Tp, wr, wt = prior
             # rotation error vector of R relative to Rp (small-angle), translation error
@@ -262,8 +283,10 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
             g[:3] += wr * rv
             g[3:] += wt * (T - Tp)
         improved = False
+        dH = np.diag(H) + 1e-9
         for _try in range(6):
-            A = H + lam * np.diag(np.diag(H) + 1e-9)
+            A = H.copy()
+            A[_DIAG6] += lam * dH
             try:
                 d = -np.linalg.solve(A, g)
             except np.linalg.LinAlgError:
@@ -284,6 +307,14 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
             break
     inl = (r2 < T_rho) if robust else np.ones(N, bool)
     return R, T, inl, r2
+
+
+_DIAG6 = np.diag_indices(6)
+
+
+def _unit_sq(focal_px, depth_mm, unit_mm):
+    u = float(unit_px(focal_px, depth_mm, unit_mm))
+    return u * u
 
 
 def solve_pnp(X, uv, camera, *, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, robust: bool = True,
