@@ -2,10 +2,11 @@
 ground truth), against per-frame landmarks + PnP.
 
 Clips: ``fdt.calibrate_clips.motion(96, seed)`` (yaw +-25, pitch +-10, roll +-6 deg; a jaw opening, a blink, a
-smile) rendered with Blender Workbench in a subprocess (cached by content hash under
-``facecore.paths.cache_dir("renders")``; ~11 s per clip when not cached). Identities: random combinations of the
-first 10 identity components (seeds 201, 202), i.e. inside the tracker's identity basis, NOT held out: the
-issue's held-out-identity acceptance is not met by this test. Thresholds are the levels reached (median rotation
+smile) rendered with Cycles (``fdt.render_cycles``: painted skin texture, brows, lashes, iris/pupil eyes, key/fill/
+rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_dir("renders")``; ~1-2 min per
+clip when not cached). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201, 202), made only of identity
+targets held out of the tracker's identity basis. (Until the Cycles/held-out clips, the thresholds below were set on
+Workbench renders of in-basis identities.) Thresholds are the levels reached (median rotation
 error ~4-5 deg, a +4..5 deg pitch bias, see the report in the git log), not the issue's 2 deg / 5 deg targets,
 which are asserted as non-strict xfail so that reaching them shows up.
 """
@@ -24,6 +25,10 @@ SEEDS = (201, 202)
 N = 96
 
 
+RENDERER = "cycles"  # fdt.render_cycles: painted skin, brows, lashes, iris/pupil eyes, 3-point light
+IDENTITY = "heldout"  # fdt.heldout.heldout_identity(seed): identity targets held out of the tracker's basis
+
+
 @pytest.fixture(scope="module")
 def runs():
     from fdt import calibrate_clips as C
@@ -32,14 +37,15 @@ def runs():
     for seed in SEEDS:
         rot, arkit = C.motion(N, seed)
         try:
-            clip = C.render_clip(seed, rot, arkit) if _cached(C, seed, rot, arkit) else None
+            clip = C.render_clip(seed, rot, arkit, renderer=RENDERER, identity=IDENTITY) \
+                if _cached(C, seed, rot, arkit) else None
         except FileNotFoundError:
             clip = None
         if clip is None:
-            r = subprocess.run([sys.executable, "-m", "fdt.calibrate_clips", str(seed), str(N)], cwd=ROOT,
-                               capture_output=True, text=True, timeout=300)
+            r = subprocess.run([sys.executable, "-m", "fdt.calibrate_clips", str(seed), str(N), "--renderer", RENDERER,
+                                "--identity", IDENTITY], cwd=ROOT, capture_output=True, text=True, timeout=900)
             assert r.returncode == 0, r.stderr[-2000:]
-            clip = C.render_clip(seed, rot, arkit)
+            clip = C.render_clip(seed, rot, arkit, renderer=RENDERER, identity=IDENTITY)
         est, exp, names = C.track_clip(clip)
         base = C.pnp_baseline(clip)
         out[seed] = dict(clip=clip, err=C.rotation_errors(est, clip.rot_deg),
@@ -54,9 +60,7 @@ def runs():
 
 
 def _cached(C, seed, rot, arkit):
-    from facecore.paths import cache_dir
-
-    return (cache_dir("renders") / f"clip_{seed}_{C.clip_key(seed, rot, arkit)}" / "meta.json").exists()
+    return (C.clip_dir(seed, rot, arkit, RENDERER, IDENTITY) / "meta.json").exists()
 
 
 def test_rendered_clips_rotation(runs):
