@@ -8,6 +8,7 @@ and 3 adult macros) out of the identity PCA; this module builds random performer
     from fdt.heldout import heldout_identity, heldout_residual_mm
     V = heldout_identity(201)            # (3260, 3) float64, mm, MPEG-4 head frame, order of model.load().mean
     heldout_residual_mm(V)               # RMS mm the identity basis cannot explain (least squares)
+    H = heldout_helpers(201)             # {"eye_l": (n,3), ...}: eyeballs, teeth, tongue, lashes moved alike
 
 Construction (the build's own, see ``fdt.build_model.Builder.identity``): each held-out target is read from the
 pinned ``anny==0.6.2`` wheel (``fdt.source``, downloaded and sha256-checked once, cached), restricted to the head,
@@ -44,7 +45,7 @@ import numpy as np
 
 from fdt.build_model import HELDOUT_MACRO, HELDOUT_TARGETS, TAU_MACRO, mirror_field
 
-VERSION = 1
+VERSION = 2  # 2: helpers
 PERFORMER_TAU_LOCAL = 0.3  # prior std of a held-out local slider in a test performer (see the module docstring)
 PERFORMER_TAU_MACRO = TAU_MACRO  # as the build
 SLIDER_LIMIT = 1.0  # MakeHuman slider range [-1, 1]
@@ -76,15 +77,20 @@ def _save(path: Path, **arrays) -> None:
     os.replace(tmp, path)
 
 
+HELPER_PAIRS = {"eye_l": "eye_r", "eye_r": "eye_l", "eyelashes_l": "eyelashes_r", "eyelashes_r": "eyelashes_l"}
+
+
 def _compute_fields() -> dict[str, np.ndarray]:
-    from fdt.build_model import Builder, MACRO_DIR, identity_members, normalised_identity_field, target_name
+    from fdt.build_model import (Builder, MACRO_DIR, identity_members, normalised_identity_field, target_name,
+                                 umeyama)
     from fdt.source import Source, SourceError, fetch_wheel
 
     src = Source(fetch_wheel())
     b = Builder(src, log=lambda *a, **k: None)
     b.head_region()
+    b.helpers()
     by_name = {target_name(m): m for m in identity_members(src)}
-    fields = []
+    fields, helper_fields = [], {k: [] for k in b.helper}
     for name in HELDOUT_TARGETS:
         member = by_name.get(name)
         if member is None or member.startswith(MACRO_DIR) != (name in HELDOUT_MACRO):
@@ -93,10 +99,25 @@ def _compute_fields() -> dict[str, np.ndarray]:
         if d is None:
             raise SourceError(f"held-out target {name!r} is negligible on the head")
         fields.append(d)
+        # the helpers (eyeballs, teeth, tongue, lashes) move with the target too; the head's similarity applies
+        dense = src.dense_target(member, b.N) * 100.0
+        sc, R, t = umeyama(b.mean + dense[b.hv], b.mean)  # the same transform normalised_identity_field removed
+        for k, (gv, pos, _) in b.helper.items():
+            helper_fields[k].append(sc * (pos + dense[gv]) @ R.T + t - pos)
     F = np.array(fields)
-    return {"names": np.array(HELDOUT_TARGETS), "fields": F,
-            "mirrored": np.array([mirror_field(d, b.mirror) for d in F]),
-            "mean": b.mean, "source_vertex": b.hv.astype(np.int64)}
+    out = {"names": np.array(HELDOUT_TARGETS), "fields": F,
+           "mirrored": np.array([mirror_field(d, b.mirror) for d in F]),
+           "mean": b.mean, "source_vertex": b.hv.astype(np.int64)}
+    for k, (gv, pos, _) in b.helper.items():
+        other = HELPER_PAIRS.get(k, k)
+        opos = b.helper[other][1]
+        idx = np.argmin(np.linalg.norm((pos * [-1, 1, 1])[:, None] - opos[None], axis=2), axis=1)
+        Hf = np.array(helper_fields[other])[:, idx]  # the mirror image of the partner helper's field
+        Hf[..., 0] *= -1
+        out[f"helper_{k}_mean"] = pos
+        out[f"helper_{k}_fields"] = np.array(helper_fields[k])
+        out[f"helper_{k}_mirrored"] = Hf
+    return out
 
 
 @lru_cache(maxsize=1)
@@ -126,22 +147,42 @@ def heldout_weights(seed: int, scale: float = 1.0) -> tuple[np.ndarray, np.ndarr
     return w[0], w[1]
 
 
-def heldout_identity(seed: int, scale: float = 1.0) -> np.ndarray:
-    """The FULL-resolution neutral head (V,3) float64 mm (MPEG-4 head frame, vertex order of
-    ``facecore.model.load().mean``) of random performer ``seed`` made of the held-out identity targets only."""
+def _performer(seed: int, scale: float) -> dict[str, np.ndarray]:
     path = _cache_dir() / f"identity-{int(seed)}-{float(scale):g}-{_key()}.npz"
     if path.exists():
         try:
             with np.load(path) as z:
-                return np.array(z["vertices"], dtype=np.float64)
+                return {k: z[k] for k in z.files}
         except (OSError, ValueError, KeyError):
             pass
     data = heldout_fields()
     w, wm = heldout_weights(seed, scale)
-    V = data["mean"] + (np.tensordot(w, data["fields"], axes=1) + np.tensordot(wm, data["mirrored"], axes=1)) \
-        / np.sqrt(2.0)
-    _save(path, vertices=V, weights=w, weights_mirrored=wm, names=np.array(HELDOUT_TARGETS))
-    return V
+
+    def combine(mean, F, Fm):
+        return mean + (np.tensordot(w, F, axes=1) + np.tensordot(wm, Fm, axes=1)) / np.sqrt(2.0)
+
+    out = {"vertices": combine(data["mean"], data["fields"], data["mirrored"]), "weights": w,
+           "weights_mirrored": wm, "names": np.array(HELDOUT_TARGETS)}
+    for k in [n[len("helper_"):-len("_mean")] for n in data if n.startswith("helper_") and n.endswith("_mean")]:
+        out[f"helper_{k}"] = combine(data[f"helper_{k}_mean"], data[f"helper_{k}_fields"],
+                                     data[f"helper_{k}_mirrored"])
+    _save(path, **out)
+    return out
+
+
+def heldout_identity(seed: int, scale: float = 1.0) -> np.ndarray:
+    """The FULL-resolution neutral head (V,3) float64 mm (MPEG-4 head frame, vertex order of
+    ``facecore.model.load().mean``) of random performer ``seed`` made of the held-out identity targets only."""
+    return np.array(_performer(seed, scale)["vertices"], dtype=np.float64)
+
+
+def heldout_helpers(seed: int, scale: float = 1.0) -> dict[str, np.ndarray]:
+    """The helper meshes of the same performer: name (as ``facecore.model.load().helpers``: eye_l, eye_r,
+    teeth_upper, teeth_lower, tongue, eyelashes_l, eyelashes_r) -> (n,3) float64 mm, vertex order of
+    ``model.helpers[name][0]`` (triangles unchanged). The held-out targets move them too (e.g. eye-scale moves
+    the eyeballs with the lids); render these instead of the mean head's helpers."""
+    p = _performer(seed, scale)
+    return {k[len("helper_"):]: np.array(v, dtype=np.float64) for k, v in p.items() if k.startswith("helper_")}
 
 
 def heldout_residual_mm(V: np.ndarray, *, expression: bool = False, vertices=None, model=None) -> float:
