@@ -4,7 +4,8 @@ The model at pose ``X_cam = R X + T`` (head frame mm -> OpenCV camera mm) is pro
 its front-facing triangles are filled far-to-near with ``cv2.fillConvexPoly`` into an int32 image whose value is
 the triangle index + 1 (0 = background), so every pixel ends up with the nearest triangle covering it. For
 speed the map may be rendered at a ``scale`` < 1 of the image (pixel (x, y) of the image maps to
-``(x * scale, y * scale)`` of the map).
+``(x * scale, y * scale)`` of the map), and with ``crop=True`` only over the bounding box of the drawn triangles
+(``origin``: the map pixel of ``ids[0, 0]``; ``ids`` then covers a part of the picture only).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class MeshMap:
     uv: np.ndarray  # (V, 2) projected vertices, image pixels
     depth: np.ndarray  # (V,) camera z, mm
     front: np.ndarray  # (F,) bool front-facing triangles
+    origin: tuple = (0, 0)  # (x, y) map pixel of ids[0, 0] (non-zero for a cropped map)
 
     @property
     def mask(self) -> np.ndarray:
@@ -31,7 +33,9 @@ class MeshMap:
 
     def triangle_at(self, pts: np.ndarray) -> np.ndarray:
         """(N,) triangle index under image points (N, 2) px, -1 where background / outside."""
-        p = np.rint(np.asarray(pts, float) * self.scale).astype(np.int64)
+        p = np.rint(np.asarray(pts, float).reshape(-1, 2) * self.scale).astype(np.int64)
+        if self.origin != (0, 0):
+            p -= np.array(self.origin, np.int64)
         h, w = self.ids.shape
         ok = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
         out = np.full(len(p), -1, np.int64)
@@ -40,8 +44,12 @@ class MeshMap:
 
 
 def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.0,
-           allowed: np.ndarray | None = None) -> MeshMap:
-    """Render the mesh map of shape ``V`` (V, 3) mm at pose (R, T); ``allowed`` (F,) bool limits the triangles."""
+           allowed: np.ndarray | None = None, crop: bool = False, margin: int = 4) -> MeshMap:
+    """Render the mesh map of shape ``V`` (V, 3) mm at pose (R, T); ``allowed`` (F,) bool limits the triangles.
+
+    ``crop``: allocate and fill only the bounding box of the drawn triangles grown by ``margin`` map pixels (the
+    same ids there as the full map; ``MeshMap.origin`` says where the box is).
+    """
     Xc = np.asarray(V, float) @ np.asarray(R, float).T + T
     z = Xc[:, 2]
     zs = np.maximum(z, 1e-6)
@@ -55,16 +63,29 @@ def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.
         front &= allowed
     h = max(1, int(round(camera.height * scale)))
     w = max(1, int(round(camera.width * scale)))
-    ids = np.zeros((h, w), np.int32)
     idx = np.flatnonzero(front)
+    origin = (0, 0)
     if len(idx):
         order = idx[np.argsort(-z[tri[idx]].mean(axis=1))]  # far to near
-        pts = np.rint(uv[tri[order]] * scale * (1 << _SHIFT)).astype(np.int32)
+        pts = np.rint(uv[tri[order]] * scale * (1 << _SHIFT)).astype(np.int64)
+        if crop:
+            lo = np.maximum(np.floor(pts.min(axis=(0, 1)) / (1 << _SHIFT)).astype(np.int64) - margin, 0)
+            hi = np.minimum(np.ceil(pts.max(axis=(0, 1)) / (1 << _SHIFT)).astype(np.int64) + margin + 1, [w, h])
+            if (hi > lo).all():
+                origin = (int(lo[0]), int(lo[1]))
+                w, h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+                pts -= lo << _SHIFT  # exact: a whole-pixel shift of the fixed-point vertices
+            else:  # nothing inside the picture
+                w = h = 1
         lim = (1 << 30)
-        pts = np.clip(pts, -lim, lim)
-        for k, t in enumerate(order):
-            cv2.fillConvexPoly(ids, pts[k], int(t) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
-    return MeshMap(ids, scale, uv, z, front)
+        pts = np.clip(pts, -lim, lim).astype(np.int32)
+        ids = np.zeros((h, w), np.int32)
+        fill = cv2.fillConvexPoly
+        for poly, val in zip(list(pts), (order + 1).tolist()):
+            fill(ids, poly, val, cv2.LINE_8, _SHIFT)
+    else:
+        ids = np.zeros((1, 1) if crop else (h, w), np.int32)
+    return MeshMap(ids, scale, uv, z, front, origin)
 
 
 def barycentric_in(uv_tri: np.ndarray, p: np.ndarray) -> np.ndarray:
