@@ -71,10 +71,10 @@ def _check_clip(name, res, base):
           f"{100 * j_det:.2f} % IOD per frame")
     assert good.mean() >= 0.95
     assert len(both) >= 30
-    # the issue's 3 %, with the face size sqrt(w h) of the detected landmarks' box as the normaliser; in
-    # inter-ocular (outer eye corner) units the same errors are about 3.8 %
-    assert np.median(nme_box) < 0.03
-    assert np.median(nme) < 0.05
+    # the issue's 3 %, inter-ocular (outer eye corners) normalisation; measured 2.3 % carphone, 1.9 % cap13,
+    # 1.8 % cap12 with the performer's landmark offsets (3.5-3.9 % without them, facecore.track.lmoffset)
+    assert np.median(nme) < 0.03
+    assert np.median(nme_box) < 0.02
     assert j_track < j_det
 
 
@@ -86,6 +86,12 @@ def test_carphone_confidence_landmarks_and_jitter(carphone_track):
 def test_cap13_confidence_landmarks_and_jitter():
     imgs, res, tr, base = _track_and_detect("cap13")
     _check_clip("cap13", res, base)
+
+
+def test_cap12_confidence_landmarks_and_jitter():
+    imgs, res, tr, base = _track_and_detect("cap12")
+    _check_clip("cap12", res, base)
+    assert np.abs(tr.lm_offset).max() > 0.5  # the performer's landmark offsets were estimated and used
 
 
 def test_results_are_complete(carphone_track):

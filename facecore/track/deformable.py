@@ -248,24 +248,33 @@ class SurfacePoints:
     """N points on the model surface: ``tri`` (N, 3) vertex ids and ``bary`` (N, 3) weights (rows sum to 1).
 
     Points may blend more than 3 vertices (``tri``/``bary`` (N, C)): the jaw landmarks interpolate between two
-    outline points of 3 vertices each."""
+    outline points of 3 vertices each.
+
+    ``offset`` (N, 3) mm, head frame, optional: a constant displacement added to every evaluated point (the
+    performer's landmark offsets, ``facecore.track.lmoffset``); basis vectors are unaffected."""
 
     tri: np.ndarray
     bary: np.ndarray
+    offset: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.tri)
 
     def eval(self, V: np.ndarray) -> np.ndarray:
         """(N, 3) positions on shape ``V`` (V, 3)."""
-        return np.einsum("nc,ncd->nd", self.bary, V[self.tri])
+        X = np.einsum("nc,ncd->nd", self.bary, V[self.tri])
+        return X if self.offset is None else X + self.offset
 
     def basis(self, B: np.ndarray) -> np.ndarray:
         """(N, K, 3) basis vectors at the points for a basis ``B`` (K, V, 3)."""
         return np.einsum("nc,kncd->nkd", self.bary, B[:, self.tri])
 
     def subset(self, idx) -> "SurfacePoints":
-        return SurfacePoints(self.tri[idx], self.bary[idx])
+        return SurfacePoints(self.tri[idx], self.bary[idx], None if self.offset is None else self.offset[idx])
+
+    def with_offset(self, offset) -> "SurfacePoints":
+        """The same points displaced by ``offset`` (N, 3) mm (None: no displacement)."""
+        return SurfacePoints(self.tri, self.bary, None if offset is None else np.asarray(offset, float).reshape(-1, 3))
 
     @staticmethod
     def concat(parts) -> "SurfacePoints":
@@ -275,7 +284,10 @@ class SurfacePoints:
         w = max(p.tri.shape[1] for p in parts)
         if any(p.tri.shape[1] != w for p in parts):  # pad narrower blends with zero-weight vertex 0
             parts = [p.padded(w) for p in parts]
-        return SurfacePoints(np.concatenate([p.tri for p in parts]), np.concatenate([p.bary for p in parts]))
+        off = None
+        if any(p.offset is not None for p in parts):
+            off = np.concatenate([np.zeros((len(p), 3)) if p.offset is None else p.offset for p in parts])
+        return SurfacePoints(np.concatenate([p.tri for p in parts]), np.concatenate([p.bary for p in parts]), off)
 
     def padded(self, width: int) -> "SurfacePoints":
         """The same points as blends of ``width`` vertices (extra columns: vertex 0 with weight 0)."""
@@ -286,7 +298,7 @@ class SurfacePoints:
         bary = np.zeros((n, width))
         tri[:, :c] = self.tri
         bary[:, :c] = self.bary
-        return SurfacePoints(tri, bary)
+        return SurfacePoints(tri, bary, self.offset)
 
     @staticmethod
     def vertices(ids) -> "SurfacePoints":

@@ -12,6 +12,11 @@ Per tracked frame (thesis method):
 5. **Hierarchical fit** of pose and expression on all correspondences (``facecore.track.fit``); identity is
    fitted at initialisation and refined over the next good frames, then held.
 6. **Confidence** ``w = exp(-mean rho)``; new corners are detected on the face for the next frame.
+7. **Landmark offsets** of the performer (``facecore.track.lmoffset``), over the ``offset_frames`` good frames
+   after the identity is fixed, then held: the reported 68 landmarks are the model's points plus these offsets
+   (NME vs per-frame detection 3.5-3.9 % -> 1.8-2.3 % of the inter-ocular distance on cap12/cap13/carphone).
+   The pose fit does not use them by default (``offsets_in_fit``): estimated at the tracked pose they would lock
+   in its pitch error (measured +2 deg on rendered clips).
 
 Initialisation (and re-initialisation after a loss) detects the face, locates the landmarks from the box,
 solves PnP on the fixed inner landmarks and fits the shape. The first initialisation waits for a near-frontal,
@@ -39,6 +44,7 @@ from .fit import KIND_INTEREST, KIND_SEMANTIC, KIND_SILHOUETTE, Correspondences,
 from .identity import IdentityAccumulator
 from .interest import backproject, detect_corners, track
 from .keyframes import Keyframe, KeyframeStore
+from .lmoffset import LandmarkOffsets
 from .meshmap import render
 from .pose import matrix_to_euler, matrix_to_quat, rotation_angle_deg, solve_pnp
 from .ransac import ransac_pose
@@ -85,6 +91,11 @@ class TrackerConfig:
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
     low_confidence: float = LOW_CONFIDENCE
     id_frames: int = 15  # good frames after initialisation that refine the identity
+    landmark_offsets: bool = True  # per-performer landmark offsets after the identity (facecore.track.lmoffset)
+    offset_frames: int = 30  # good frames (after the identity is fixed) that estimate them
+    offset_sigma_mm: float = 3.0  # prior standard deviation of an offset
+    offset_reference: str = "box"  # "box": landmarks predicted from the box of the fit; "seeded": the fit's own
+    offsets_in_fit: bool = False  # also fit the pose to the offset landmarks (off: they lock in a pitch bias)
     seed: int = 0
     debug: bool = False  # keep per-frame feature positions in FrameResult (for overlays)
 
@@ -175,6 +186,8 @@ class Tracker:
         self.neutral = model.neutral()
         self.identity_fixed = False
         self.id_acc = IdentityAccumulator(model, self.cfg.fit.beta_id)
+        self.lm_acc = LandmarkOffsets(68, sigma_mm=self.cfg.offset_sigma_mm)
+        self.lm_offset = np.zeros((68, 3))  # mm, head frame, the performer's landmark offsets
         self._frames_seen = 0
         self._reset_tracking()
 
@@ -210,13 +223,20 @@ class Tracker:
     def _shape(self, a_exp=None):
         return self.model.shape(neutral=self.neutral, a_exp=self.a_exp if a_exp is None else a_exp)
 
-    def _landmark_points(self, V, R, T) -> SurfacePoints:
-        return SurfacePoints.concat([self.model.jaw_points(V, R, T), self.inner])
+    def _landmark_points(self, V, R, T, offsets: bool | None = None) -> SurfacePoints:
+        """The 68 semantic points at pose ``R, T`` (jaw on the outline); with the performer's landmark offsets
+        when ``offsets`` (default: ``config.offsets_in_fit``)."""
+        pts = SurfacePoints.concat([self.model.jaw_points(V, R, T), self.inner])
+        use = self.cfg.offsets_in_fit if offsets is None else offsets
+        return pts.with_offset(self.lm_offset) if use else pts
 
     def _project(self, pts: SurfacePoints, V, R, T):
         return self.camera.project_head(R, T, pts.eval(V))
 
     def _semantic(self, gray, V, R, T, n_iter: int = 1):
+        """Semantic correspondences: the cascade seeded with the model's projected landmarks; returns the points
+        used in the fit and the predicted image points. (Seeding with the performer's landmark offsets too was
+        measured worse: cap13 NME 3.5 vs 3.0 % IOD, rendered-clip rotation error +1 deg.)"""
         pts = self._landmark_points(V, R, T)
         proj = self._project(pts, V, R, T)
         if not np.isfinite(proj).all():
@@ -286,7 +306,7 @@ class Tracker:
                            nan((68, 2), np.nan), timings=timings)
 
     def _result(self, index, time, status, conf, V, counts, debug) -> FrameResult:
-        pts = self._landmark_points(V, self.R, self.T)
+        pts = self._landmark_points(V, self.R, self.T, offsets=self.cfg.landmark_offsets)
         lm = self._project(pts, V, self.R, self.T)
         r = FrameResult(index, time, status, float(conf), matrix_to_quat(self.R), matrix_to_euler(self.R),
                         self.T.copy(), self.camera.focal_px, self.identity.copy(), self.a_exp.copy(), lm,
@@ -312,7 +332,8 @@ class Tracker:
         timings["landmarks"] = _time.perf_counter() - t
         t = _time.perf_counter()
         try:
-            R, T, _, _ = solve_pnp(self.inner.eval(self.neutral), lm[17:], self.camera)
+            X = self.inner.eval(self.neutral) + (self.lm_offset[17:] if self.cfg.offsets_in_fit else 0.0)
+            R, T, _, _ = solve_pnp(X, lm[17:], self.camera)
         except (ValueError, np.linalg.LinAlgError):
             return self._lost(index, time, timings)
         pitch, yaw, _ = matrix_to_euler(R)
@@ -445,7 +466,7 @@ class Tracker:
             bary = pts.bary.copy()
             tri[:17][found] = jv[found][:, None]
             bary[:17][found] = [1.0, 0.0, 0.0]
-            pts = SurfacePoints(tri, bary)
+            pts = SurfacePoints(tri, bary, pts.offset)
         self._jaw_points = pts.subset(np.arange(17))
         if cfg.use_silhouette:
             sm = match_silhouette(gray, mm, self.model, step_px=cfg.silhouette_step_px,
@@ -508,6 +529,18 @@ class Tracker:
                 V = self._shape()
             if self.id_acc.n_frames >= cfg.id_frames:
                 self.identity_fixed = True
+        elif cfg.landmark_offsets and status == "ok" and self.lm_acc.n_frames < cfg.offset_frames:
+            # the performer's landmark offsets over the next good frames, against the held identity
+            act = res.active[:len(sem)].astype(float)
+            uv = sem.uv
+            if cfg.offset_reference == "box" and hasattr(self.predictor, "box_from_shape"):
+                # the cascade from its own mean shape in the box of the fitted landmarks: free of the seed
+                box = self.predictor.box_from_shape(self._project(self._landmark_points(V, self.R, self.T), V,
+                                                                   self.R, self.T))
+                uv = np.asarray(self.predictor.predict(gray, box, mode="subpixel"), float)[sel]
+            self.lm_acc.add(sel, sem.points.with_offset(None).eval(V), uv, self.R, self.T, self.camera, weight=act)
+            if self.lm_acc.n_frames >= 3:
+                self.lm_offset = self.lm_acc.solve(remove_similarity=cfg.offsets_in_fit)
         # 6. new interest points for the next frame
         self._new_interest(gray, V, index, conf if status == "ok" else 0.0, timings)
         return self._result(index, time, status, conf, V, counts, debug)
