@@ -139,6 +139,15 @@ def orthonormalise(M: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- POSIT
 
+def _cross(a, b):
+    """Row-wise cross product of (S, 3) arrays (np.cross without its axis handling)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def posit_batch(X: np.ndarray, xn: np.ndarray, iters: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """POSIT (DeMenthon & Davis) on a batch of point sets.
 
@@ -154,21 +163,27 @@ def posit_batch(X: np.ndarray, xn: np.ndarray, iters: int = 12) -> tuple[np.ndar
     x0 = xn[:, 0, 0][:, None]
     y0 = xn[:, 0, 1][:, None]
     eps = np.zeros((S, n - 1))
+    xs, ys = xn[:, 1:, 0], xn[:, 1:, 1]
+    # I and J of both image axes in one batched product: B (S, 3, n-1) @ [xp yp] (S, n-1, 2)
+    P = np.empty((S, n - 1, 2))
     for _ in range(iters):
-        xp = xn[:, 1:, 0] * (1 + eps) - x0
-        yp = xn[:, 1:, 1] * (1 + eps) - y0
-        I = np.einsum("skn,sn->sk", B, xp)
-        J = np.einsum("skn,sn->sk", B, yp)
-        nI = np.linalg.norm(I, axis=1)
-        nJ = np.linalg.norm(J, axis=1)
+        e1 = 1 + eps
+        np.multiply(xs, e1, out=P[:, :, 0])
+        P[:, :, 0] -= x0
+        np.multiply(ys, e1, out=P[:, :, 1])
+        P[:, :, 1] -= y0
+        IJ = np.matmul(B, P)  # (S, 3, 2)
+        I, J = IJ[:, :, 0], IJ[:, :, 1]
+        nI = np.sqrt(np.einsum("sk,sk->s", I, I))
+        nJ = np.sqrt(np.einsum("sk,sk->s", J, J))
         s = np.sqrt(nI * nJ) + 1e-300
         i = I / (nI[:, None] + 1e-300)
         j = J / (nJ[:, None] + 1e-300)
-        k = np.cross(i, j)
-        k /= np.linalg.norm(k, axis=1)[:, None] + 1e-300
+        k = _cross(i, j)
+        k /= np.sqrt(np.einsum("sk,sk->s", k, k))[:, None] + 1e-300
         Z0 = 1.0 / s
-        eps = np.einsum("snk,sk->sn", A, k) / Z0[:, None]
-    Rm = np.stack([i, np.cross(k, i), k], axis=1)
+        eps = np.matmul(A, k[:, :, None])[:, :, 0] / Z0[:, None]
+    Rm = np.stack([i, _cross(k, i), k], axis=1)
     Rm = orthonormalise(Rm)
     T = Z0[:, None] * np.stack([xn[:, 0, 0], xn[:, 0, 1], np.ones(S)], axis=1) - np.einsum("sij,sj->si", Rm, X[:, 0])
     ok = np.isfinite(Rm).all(axis=(1, 2)) & np.isfinite(T).all(axis=1) & (T[:, 2] > 0)

@@ -5,6 +5,13 @@ it is scored by ``sum_i rho(||r_i||^2 / unit^2)`` over *all* correspondences (``
 candidate poses (the previous frame's pose, a motion prediction) compete with the random hypotheses. The best
 one is refined by robust LM on its inliers (``facecore.track.pose.refine_pose``).
 
+Optionally (``accept_fraction``, off by default) a candidate pose that already has that fraction of the points as
+inliers is refined directly, without random hypotheses. While tracking that is nearly every frame (on 299 cap12
+640x480 frames every frame had all points as inliers of a candidate, and refining the candidate instead of the
+winning random hypothesis moved the pose by at most 0.025 deg / 0.14 mm), and it saves ~2 ms/frame, but over
+whole clips the tracked landmarks got slightly worse (accept_fraction 0.9: landmark jitter cap12 0.465 -> 0.488,
+carphone 2.76 -> 2.92 % IOD/frame; NME cap12 3.99 -> 4.14 %), so the tracker keeps drawing them.
+
 Units: ``X`` (N, 3) head frame mm, ``uv`` (N, 2) pixels, poses ``X_cam = R X + T``.
 """
 
@@ -28,22 +35,25 @@ class RansacResult:
     from_candidate: bool  # the winning hypothesis was one of the supplied candidates
 
 
-def _score(R, T, X, uv, camera, T_rho, unit_mm):
-    """Robust cost of S poses on all points: R (S,3,3), T (S,3) -> (S,)."""
-    Xc = np.einsum("sij,nj->sni", R, X) + T[:, None, :]
+def _score(R, T, X, uv, camera, T_rho, unit_mm, return_r2=False):
+    """Robust cost of S poses on all points: R (S,3,3), T (S,3) -> (S,) (and the (S, N) squared residuals)."""
+    Xc = np.matmul(X, np.swapaxes(R, 1, 2)) + T[:, None, :]  # (S, N, 3)
     z = Xc[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = camera.focal_px * Xc[..., 0] / z + camera.cx
-        v = camera.focal_px * Xc[..., 1] / z + camera.cy
+    front = z > 0
+    iz = 1.0 / np.where(front, z, 1.0)
+    du = camera.focal_px * Xc[..., 0] * iz + camera.cx - uv[None, :, 0]
+    dv = camera.focal_px * Xc[..., 1] * iz + camera.cy - uv[None, :, 1]
     unit = unit_px(camera.focal_px, np.maximum(T[:, 2], 1e-6), unit_mm)[:, None]
-    r2 = ((u - uv[None, :, 0]) ** 2 + (v - uv[None, :, 1]) ** 2) / unit ** 2
-    r2 = np.where(np.isfinite(r2) & (z > 0), r2, np.inf)
-    return rho(r2, T_rho).sum(axis=1)
+    r2 = (du * du + dv * dv) / unit ** 2
+    r2 = np.where(np.isfinite(r2) & front, r2, np.inf)
+    sc = rho(r2, T_rho).sum(axis=1)
+    return (sc, r2) if return_r2 else sc
 
 
 def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=None, T_rho=DEFAULT_T,
                 unit_mm=DEFAULT_UNIT_MM, refine_iters: int = 10, prior=None, reference=None,
-                max_rotation_change_deg: float = 60.0, max_facing: float = 0.3) -> RansacResult:
+                max_rotation_change_deg: float = 60.0, max_facing: float = 0.3,
+                accept_fraction: float | None = None) -> RansacResult:
     """Robust pose from correspondences with gross outliers; see the module docstring.
 
     ``candidates``: iterable of ``(R, T)`` poses that compete with the random hypotheses.
@@ -52,6 +62,8 @@ def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=Non
     Hypotheses whose face points away from the camera (camera z component of the head's +z axis above
     ``max_facing``; a profile view is 0) are discarded: they are the mirror solutions of 4-point POSIT.
     ``rng``: ``numpy.random.Generator`` (seeded by the caller for reproducibility).
+    ``accept_fraction``: a candidate with at least this fraction of inliers (squared normalised residual below
+    ``T_rho``) is refined without drawing random hypotheses (None: always draw them).
     Raises ``ValueError`` with fewer than 4 correspondences.
     """
     X = np.asarray(X, dtype=np.float64)
@@ -60,6 +72,15 @@ def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=Non
     if N < 4:
         raise ValueError(f"ransac_pose needs at least 4 correspondences, got {N}")
     rng = np.random.default_rng(0) if rng is None else rng
+    cand = [(np.asarray(R, float), np.asarray(T, float)) for R, T in candidates]
+    if cand and accept_fraction is not None:
+        Rc, Tc = np.stack([c[0] for c in cand]), np.stack([c[1] for c in cand])
+        sc, r2c = _score(Rc, Tc, X, uv, camera, T_rho, unit_mm, return_r2=True)
+        best = int(np.argmin(sc))
+        if (r2c[best] < T_rho).mean() >= accept_fraction:
+            R, T, inl, r2 = refine_pose(Rc[best], Tc[best], X, uv, camera, T_rho=T_rho, unit_mm=unit_mm,
+                                        iters=refine_iters, prior=prior)
+            return RansacResult(R, T, inl, float(rho(r2, T_rho).sum()), len(cand), True)
     Rs, Ts = [], []
     if n_hypotheses > 0:
         idx = np.argpartition(rng.random((n_hypotheses, N)), 4, axis=1)[:, :4]
@@ -70,7 +91,6 @@ def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=Non
             ok &= c > np.cos(np.radians(max_rotation_change_deg))
         Rs.append(Rh[ok])
         Ts.append(Th[ok])
-    cand = [(np.asarray(R, float), np.asarray(T, float)) for R, T in candidates]
     n_rand = sum(len(r) for r in Rs)
     if cand:
         Rs.append(np.stack([c[0] for c in cand]))
