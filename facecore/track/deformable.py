@@ -178,23 +178,7 @@ class DeformableModel:
         p = Xc[:, :2] / z[:, None]
         c = SurfacePoints(self.lm_tri[27:31], self.lm_bary[27:31]).eval(Xc)
         c = (c[:, :2] / np.maximum(c[:, 2:3], 1e-6)).mean(axis=0)
-        tri = np.empty((17, 3), np.int64)
-        bary = np.zeros((17, 3))
-        for j, chain in enumerate(self.jaw_chains):
-            if len(chain) == 1:
-                tri[j] = chain[0]
-                bary[j, 0] = 1.0
-                continue
-            u = p[chain[0]] - c
-            r = float(np.linalg.norm(u))
-            u = u / max(r, 1e-12)
-            score = (p[chain] - c) @ u
-            order = np.argsort(-score)[:3]
-            w = np.exp((score[order] - score[order[0]]) / max(tau * r, 1e-12))
-            w /= w.sum()
-            tri[j] = np.resize(chain[order], 3)
-            bary[j] = 0.0
-            bary[j, :len(order)] = w
+        tri, bary = self._jaw_outline(p, c, tau)
         outline = SurfacePoints(tri, bary)
         if not resample:
             return outline
@@ -216,6 +200,44 @@ class DeformableModel:
         return SurfacePoints(tri6, bary6)
 
     _normals_cache = None
+
+    def _jaw_outline(self, p: np.ndarray, c: np.ndarray, tau: float):
+        """``jaw_points``' outline blend: (17, 3) vertex ids and weights of the three candidates of each chain
+        projected furthest out from ``c`` along the chain's outward direction (``p`` (V, 2) normalised image
+        coordinates). All chains at once on a padded (17, L) table; the same result as one chain at a time."""
+        tab = self.extra.get("_jaw_table")
+        if tab is None or tab[0] is not self.jaw_chains:
+            L = max(3, max(len(ch) for ch in self.jaw_chains))
+            ids = np.zeros((17, L), np.int64)
+            valid = np.zeros((17, L), bool)
+            for j, ch in enumerate(self.jaw_chains):
+                ids[j, :len(ch)] = ch
+                ids[j, len(ch):] = ch[0]
+                valid[j, :len(ch)] = True
+            lens = np.array([len(ch) for ch in self.jaw_chains])
+            tab = (self.jaw_chains, ids, valid, lens)
+            self.extra["_jaw_table"] = tab
+        _, ids, valid, lens = tab
+        P = p[ids]  # (17, L, 2)
+        u = P[:, 0] - c  # centre -> frontal candidate
+        r = np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1])
+        u = u / np.maximum(r, 1e-12)[:, None]
+        score = (P[..., 0] - c[0]) * u[:, 0:1] + (P[..., 1] - c[1]) * u[:, 1:2]
+        score = np.where(valid, score, -np.inf)
+        order = np.argsort(-score, axis=1)[:, :3]
+        s3 = np.take_along_axis(score, order, axis=1)
+        bary = np.exp((s3 - s3[:, :1]) / np.maximum(tau * r, 1e-12)[:, None])
+        bary /= bary.sum(axis=1, keepdims=True)
+        tri = np.take_along_axis(ids, order, axis=1)
+        for j in np.flatnonzero(lens < 3):  # chains of 1 or 2 candidates, as one chain at a time did them
+            n = int(lens[j])
+            if n == 1:
+                tri[j] = ids[j, 0]
+                bary[j] = [1.0, 0.0, 0.0]
+            else:
+                tri[j] = np.resize(tri[j, :n], 3)
+                bary[j, n:] = 0.0
+        return tri, bary
 
 
 def _landmarks_of(lm, triangles):
