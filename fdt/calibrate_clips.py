@@ -16,7 +16,7 @@ Renderer (``renderer=``):
 
 * ``"cycles"`` (default of :func:`render_clip`): ``fdt.render_cycles``: painted skin texture from the MPFB2 UV
   masks, eyebrows, lashes, iris/pupil eyes, key/fill/rim light, Cycles 4 samples + OpenImageDenoise,
-  ~0.6-0.9 s per frame on this machine;
+  0.43 s per frame on this machine's 2 cores when idle, 0.7-1.0 s when shared (~1-1.5 min per 96-frame clip);
 * ``"workbench"``: flat materials (lips, brows, irises), Workbench studio light, ~0.1-0.2 s per frame (what
   ``fdt.calibrate_landmarks`` renders through :func:`_render`).
 
@@ -37,6 +37,7 @@ second.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,8 +207,8 @@ def clip_key(seed: int, rot_deg, arkit: dict, renderer: str = "cycles", identity
              vertices=None) -> str:
     """Content hash of a clip: recipe (seed, rotations, ARKit weights, size), renderer and identity mode, the
     performer's neutral vertices (sha256 of the rounded (V, 3) mm array; computed from ``seed``/``identity``
-    when not given), the head model file, and for Cycles the source of ``fdt/render_cycles.py`` (painter,
-    materials, lights, sampling)."""
+    when not given), the head model file, the source of :func:`_render` and :func:`_truth`, and for Cycles the
+    source of ``fdt/render_cycles.py`` (painter, materials, lights, sampling)."""
     if vertices is None:
         vertices = identity_vertices(seed, identity)
     h = hashlib.sha256()
@@ -216,6 +217,8 @@ def clip_key(seed: int, rot_deg, arkit: dict, renderer: str = "cycles", identity
                          SIZE, renderer, identity]).encode())
     h.update(hashlib.sha256(np.ascontiguousarray(np.round(np.asarray(vertices, np.float64), 6)).tobytes()).digest())
     h.update((ROOT / "facecore" / "data" / "head_model.npz").read_bytes())
+    for fn in (_render, _truth):  # how the scene is built and the truth read
+        h.update(inspect.getsource(fn).encode())
     if renderer == "cycles":
         h.update((ROOT / "fdt" / "render_cycles.py").read_bytes())
     return h.hexdigest()[:20]
@@ -300,9 +303,10 @@ def track_clip(clip: Clip, config=None):
     return np.array(rot, float), np.array(exp, float), list(tr.model.exp_names)
 
 
-def pnp_baseline(clip: Clip):
+def pnp_baseline(clip: Clip, landmarks=None):
     """Per-frame landmarks (Haar detection + 68-point predictor from the box) + PnP on the inner landmarks of the
-    mean head: ``rotation_deg (F, 3)`` (NaN where no face was detected)."""
+    mean head: ``rotation_deg (F, 3)`` (NaN where no face was detected). With ``landmarks`` (F, 68, 2) given (e.g.
+    the projected truth ``clip.lm2d``) PnP runs on those instead: the floor set by the mean-head model alone."""
     from facecore import model as hm
     from facecore.landmarks import FaceDetector, ShapePredictor
     from facecore.track.camera import Camera
@@ -316,11 +320,14 @@ def pnp_baseline(clip: Clip):
     sp, det = ShapePredictor.load(), FaceDetector()
     out = np.full((len(clip.images), 3), np.nan)
     for i, im in enumerate(clip.images):
-        g = im.mean(2).astype(np.uint8)
-        d = det.detect_one(g)
-        if d is None:
-            continue
-        lm = np.asarray(sp.predict(g, d.box, mode="subpixel"), float)
+        if landmarks is not None:
+            lm = np.asarray(landmarks[i], float)
+        else:
+            g = im.mean(2).astype(np.uint8)
+            d = det.detect_one(g)
+            if d is None:
+                continue
+            lm = np.asarray(sp.predict(g, d.box, mode="subpixel"), float)
         R, _, _, _ = solve_pnp(X, lm[17:], cam)
         out[i] = matrix_to_euler(R)
     return out
@@ -391,6 +398,9 @@ def evaluate(clip: Clip) -> dict:
            "pnp_rmse_deg": dict(zip(("pitch", "yaw", "roll"), np.sqrt((d ** 2).mean(0)).round(3).tolist())),
            "pnp_bias_deg": dict(zip(("pitch", "yaw", "roll"), d.mean(0).round(3).tolist())),
            "pnp_median_rotation_err_deg": float(np.nanmedian(rotation_errors(base, clip.rot_deg)))}
+    dt = pnp_baseline(clip, landmarks=clip.lm2d) - clip.rot_deg  # same PnP on the true landmarks
+    out["pnp_on_truth_rmse_deg"] = dict(zip(("pitch", "yaw", "roll"), np.sqrt((dt ** 2).mean(0)).round(3).tolist()))
+    out["pnp_on_truth_bias_deg"] = dict(zip(("pitch", "yaw", "roll"), dt.mean(0).round(3).tolist()))
     if clip.info:
         out["seconds_per_frame"] = clip.info.get("seconds_per_frame")
     # detection by |yaw| bin

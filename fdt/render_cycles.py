@@ -12,17 +12,20 @@ triangles, helper eyes, lashes, teeth, tongue). :func:`setup` turns it into a Cy
   the model's brow landmarks 17-26, the iBUG convention, 12 mm tall at the inner end tapering to 5 mm).
   :func:`skin_texture` caches the PNG by content hash under ``facecore.paths.cache_dir("renders")``.
   Back faces of the head mesh (what one sees through the open mouth) are dark red.
-* **Eyes**: (:func:`prepare_spec`: pulled back behind the lid while it blinks) a procedural sclera / iris / pupil shader on the helper eyeballs, driven by a per-vertex attribute
+* **Eyes**: a procedural sclera / iris / pupil shader on the helper eyeballs, driven by a per-vertex attribute
   ``facecore_eye_dir`` (direction from the eyeball centre, head frame), so the iris is a smooth disc whatever
-  the eyeball's tessellation; glossy coat for the corneal highlight.
+  the eyeball's tessellation; glossy coat for the corneal highlight. The eyeball's front stands 2-3 mm in front
+  of a closed lid, so :func:`prepare_spec` pulls each eyeball back with its side's blink key.
 * **Lashes**: the model's eyelash helper cards (``eyelashes_l/r``, they follow the blink keys), dark, slightly
   glossy. Teeth and tongue get plain Principled materials.
-* **Light**: key (area, upper camera-left), fill (camera-right, a third), rim (behind, above), a neutral grey
-  world (``BACKGROUND``) that also lights a little.
-* **Cycles**: CPU, ``SAMPLES`` samples, fixed seed, OpenImageDenoise (``denoiser`` in the returned dict says
-  whether the wheel had it), fast quality.
+* **Light**: key (area, camera-left, ~30 deg off axis), fill (camera-right, a quarter), rim (behind, above), a
+  neutral grey world (``BACKGROUND``) that also lights a little.
+* **Cycles**: CPU, ``SAMPLES`` samples, fixed seed, OpenImageDenoise (the bpy 5.0.1 wheel has it; ``denoiser``
+  in the returned dict says which was used), fast quality. 320x240: 0.43 s per frame on the 2 shared cores when
+  they were idle, 0.7-1.0 s under a load average of 5-7 (Workbench: 0.17-0.28 s).
 
-Everything is deterministic: fixed noise seeds for the texture, a fixed Cycles seed.
+Everything is deterministic: fixed noise seeds for the texture, a fixed Cycles seed (re-rendering a clip, or any
+subset of its frames, in another process gave bit-identical PNGs).
 """
 
 from __future__ import annotations
@@ -375,12 +378,14 @@ def _aim(ob, target):
 
 
 def _lights(scene, centre, distance):
-    """Key (upper camera-left, front), fill (camera-right, weaker), rim (behind, above). Camera looks along +Y."""
+    """Key (camera-left, ~30 deg off the axis, ~25 deg up), fill (camera-right, 45 deg, a quarter), rim (behind,
+    above). The camera looks along +Y. (A key 50 deg off the axis shifted the predicted nose landmarks 1 px
+    towards it: PnP yaw bias -2.5 deg; at 30 deg -0.2 px.)"""
     import bpy
 
     c = np.asarray(centre, float)
-    specs = [("key", (-0.75, -0.6, 0.5), 0.3, 16.0, (1.0, 0.96, 0.90)),
-             ("fill", (0.8, -0.55, -0.05), 0.6, 3.5, (0.90, 0.95, 1.0)),
+    specs = [("key", (-0.45, -0.8, 0.45), 0.3, 16.0, (1.0, 0.96, 0.90)),
+             ("fill", (0.7, -0.7, 0.0), 0.6, 4.0, (0.90, 0.95, 1.0)),
              ("rim", (0.45, 0.8, 0.55), 0.25, 18.0, (1.0, 1.0, 1.0))]
     out = []
     for name, d, size, power, col in specs:
@@ -398,9 +403,9 @@ def _lights(scene, centre, distance):
 
 
 def configure_cycles(scene, samples: int = SAMPLES) -> str:
-    """Cycles CPU, ``samples`` samples, fixed seed, OpenImageDenoise (fast) if the build has it. Returns the
-    denoiser used ("OPENIMAGEDENOISE" or "none")."""
-    import bpy
+    """Cycles CPU, ``samples`` samples, fixed seed, OpenImageDenoise (fast quality and prefilter, albedo + normal
+    passes) if the build has it (``_cycles.with_openimagedenoise``; the bpy 5.0.1 wheel does). Returns the denoiser
+    used ("OPENIMAGEDENOISE" or "none")."""
 
     scene.render.engine = "CYCLES"
     cy = scene.cycles
@@ -416,7 +421,12 @@ def configure_cycles(scene, samples: int = SAMPLES) -> str:
     scene.render.use_persistent_data = True
     denoiser = "none"
     try:
-        ok = bool(getattr(bpy.app.build_options, "openimagedenoise", True))
+        try:
+            import _cycles  # Cycles' own module: the build flag for OpenImageDenoise
+
+            ok = bool(getattr(_cycles, "with_openimagedenoise", False))
+        except ImportError:
+            ok = False
         if ok:
             cy.use_denoising = True
             cy.denoiser = "OPENIMAGEDENOISE"
