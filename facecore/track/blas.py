@@ -6,11 +6,6 @@ synchronising its threads than computing on them, and on a loaded machine it is 
 cores). ``single_threaded()`` sets OpenBLAS (the BLAS of the numpy/scipy wheels) to one thread for the
 duration of a ``with`` block and restores the previous count afterwards. Where OpenBLAS cannot be found (other
 BLAS, no ``/proc``) it does nothing.
-
-The same holds for OpenCV's thread pool: the tracker's OpenCV calls work on a face-sized region (LK on ~100
-points, corners in the face box), where splitting the work over threads costs more than it saves on a shared
-machine (measured on 2 busy cores: one LK pass at 640x480 1.9 ms with 1 thread, 3.0 ms with 2), so
-``single_threaded()`` also runs OpenCV on one thread (``cv2.setNumThreads``) inside the block.
 """
 
 from __future__ import annotations
@@ -57,32 +52,21 @@ def _libs():
 
 @contextlib.contextmanager
 def single_threaded():
-    """Context manager: OpenBLAS and OpenCV on one thread inside the block (each a no-op where absent)."""
+    """Context manager: OpenBLAS on one thread inside the block (no-op without OpenBLAS)."""
     libs = _libs()
-    cv2 = _cv2()
+    if not libs:
+        yield
+        return
     with _lock:
         prev = [get() for get, _ in libs]
         for _, set_ in libs:
             set_(1)
-        prev_cv = cv2.getNumThreads() if cv2 is not None else None
-        if prev_cv is not None and prev_cv != 1:
-            cv2.setNumThreads(1)
     try:
         yield
     finally:
         with _lock:
             for (_, set_), n in zip(libs, prev):
                 set_(max(1, n))
-            if prev_cv is not None and prev_cv != 1:
-                cv2.setNumThreads(prev_cv)
-
-
-def _cv2():
-    try:
-        import cv2
-    except ImportError:  # pragma: no cover - cv2 is a dependency of facecore
-        return None
-    return cv2
 
 
 def thread_counts() -> list[int]:
