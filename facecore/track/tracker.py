@@ -42,7 +42,7 @@ from .confidence import LOW_CONFIDENCE, confidence
 from .deformable import DeformableModel, SurfacePoints
 from .fit import KIND_INTEREST, KIND_SEMANTIC, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame
 from .identity import IdentityAccumulator
-from .interest import backproject, detect_corners, track
+from .interest import face_corners, track
 from .keyframes import Keyframe, KeyframeStore
 from .lmoffset import LandmarkOffsets
 from .meshmap import render
@@ -551,13 +551,11 @@ class Tracker:
         if not self.cfg.use_interest:
             timings["corners"] = _time.perf_counter() - t
             return
-        mm = render(V, self.model.triangles, self.R, self.T, self.camera, scale=1.0, allowed=self.face_triangles)
-        mask = cv2.erode((mm.ids > 0).astype(np.uint8), np.ones((5, 5), np.uint8))
         spacing = max(3.0, 1.2 * self._unit(self.T))
-        pts = detect_corners(gray, mask, self.cfg.max_corners, min_distance=spacing)
-        surf, hit = backproject(pts, mm, self.model.triangles)
-        self.prev_pts = pts[hit]
-        self.prev_surf = surf
+        # mesh map of the face triangles over the face's box, eroded 5 px, corners, back-projection
+        self.prev_pts, self.prev_surf = face_corners(gray, V, self.model.triangles, self.R, self.T, self.camera,
+                                                     self.face_triangles, self.cfg.max_corners, spacing)
+        surf = self.prev_surf
         if self.cfg.use_keyframes:
             self.keyframes.offer(Keyframe(index, gray, self.prev_pts.copy(), surf, self.R.copy(), self.T.copy(), conf))
         timings["corners"] = _time.perf_counter() - t
