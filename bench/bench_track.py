@@ -1,7 +1,12 @@
 """Tracker benchmarks: speed with a per-stage breakdown, and the ablation without silhouettes / interest points.
 
-Speed: frames per second on carphone (176x144) and cap12 (400x300), and on cap12 resized to 320x240 and
-640x480, one process. Ablation on carphone (and cap12 unless --quick): share of frames with confidence >= 0.35,
+Speed (issue 5, target >= 30 fps at 640x480): frames per second on carphone (176x144) and on cap12 resized to
+320x240 and 640x480, one process, each clip tracked ``SPEED_REPEATS`` times round-robin (the machine is shared:
+medians over the repeats), with the per-stage breakdown in ms/frame (``FrameResult.timings``: interest = LK of the
+previous frame and key-frames, ransac, landmarks = ERT cascade seeded from the projected model, silhouette,
+fit, corners = new interest points; ``other`` = the rest of ``Tracker.process``: shape, results, bookkeeping) and
+the process CPU time per frame (less sensitive to other processes than the wall clock; the note gives the load
+average). Ablation on carphone (and cap12 unless --quick): share of frames with confidence >= 0.35,
 lost frames, landmark agreement with per-frame detection (median inter-ocular NME) and frame-to-frame landmark
 jitter against per-frame detection's. Rendered ground truth: head rotation error on the demo clip
 (``facecore/data/demo/performer.mp4``, known pose, render focal length) against per-frame landmarks + PnP.
@@ -28,19 +33,61 @@ def _frames(ctx, name, n, size=None):
     return out
 
 
+SPEED_REPEATS = 3
+STAGES = ("interest", "ransac", "landmarks", "silhouette", "fit", "corners")
+
+
 def _run(frames, config=None):
+    """Track ``frames`` with a fresh tracker: (results, wall seconds, CPU seconds, stage seconds summed)."""
     from facecore.track.tracker import Tracker
 
     h, w = frames[0].shape[:2]
     tr = Tracker(w, h, config=config)
     res, stages = [], {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i, im in enumerate(frames):
         r = tr.process(im, index=i)
         for k, v in r.timings.items():
             stages[k] = stages.get(k, 0.0) + v
         res.append(r)
-    return res, time.perf_counter() - t0, stages
+    return res, time.perf_counter() - t0, time.process_time() - c0, stages
+
+
+def _speed_rows(clips, repeats):
+    """fps (median over ``repeats`` round-robin runs), CPU ms/frame and per-stage ms/frame of each clip."""
+    import os
+    import statistics
+
+    runs = {label: [] for label, _ in clips}
+    for _ in range(repeats):
+        for label, fr in clips:
+            _, sec, cpu, stages = _run(fr)
+            runs[label].append((sec, cpu, stages))
+    try:
+        load = "load average %.1f %.1f %.1f" % os.getloadavg()
+    except OSError:
+        load = "load average unknown"
+    rows = []
+    for label, fr in clips:
+        n = len(fr)
+        med = lambda xs: statistics.median(xs)
+        fps = [n / sec for sec, _, _ in runs[label]]
+        rows.append({"figure": f"track fps {label}", "value": med(fps), "unit": "frames/s", "peer": "target",
+                     "peer_value": 30.0, "note": f"median of {repeats} runs of {n} frames (min {min(fps):.1f}, max "
+                                                  f"{max(fps):.1f}), one process, shared 2-core machine, {load}"})
+        rows.append({"figure": f"track CPU {label}", "value": med([1000 * cpu / n for _, cpu, _ in runs[label]]),
+                     "unit": "ms/frame", "note": "process CPU time (all threads), median over the runs"})
+        stage_ms = {}
+        for _, _, st in runs[label]:
+            named = sum(v for k, v in st.items() if k != "total")
+            st = dict(st, other=st.get("total", named) - named)
+            for k, v in st.items():
+                stage_ms.setdefault(k, []).append(1000 * v / n)
+        order = [k for k in STAGES if k in stage_ms] + sorted(set(stage_ms) - set(STAGES) - {"other", "total"})
+        for k in order + ["other", "total"]:
+            if k in stage_ms:
+                rows.append({"figure": f"track stage {k} {label}", "value": med(stage_ms[k]), "unit": "ms/frame"})
+    return rows
 
 
 def _baseline(frames):
@@ -58,24 +105,17 @@ def _baseline(frames):
 def run(ctx):
     from facecore.track.tracker import TrackerConfig
 
-    rows = []
-    n = 60 if ctx.quick else 200
+    n = 60 if ctx.quick else 300
     clips = [("carphone 176x144", _frames(ctx, "carphone", n)),
              ("cap12 320x240", _frames(ctx, "cap12", n, (320, 240))),
              ("cap12 640x480", _frames(ctx, "cap12", n, (640, 480)))]
-    for label, fr in clips:
-        res, sec, stages = _run(fr)
-        rows.append({"figure": f"track fps {label}", "value": len(fr) / sec, "unit": "frames/s", "peer": "target",
-                     "peer_value": 30.0, "note": f"{len(fr)} frames, one process, shared machine"})
-        for k, v in sorted(stages.items()):
-            if k != "total":
-                rows.append({"figure": f"track stage {k} {label}", "value": 1000 * v / len(fr), "unit": "ms/frame"})
+    rows = _speed_rows(clips, 1 if ctx.quick else SPEED_REPEATS)
     abl_clips = clips[:1] if ctx.quick else clips[:2]
     for label, fr in abl_clips:
         base = _baseline(fr)
         for name, cfg in (("full", TrackerConfig()), ("no silhouette", TrackerConfig(use_silhouette=False)),
                           ("no interest points", TrackerConfig(use_interest=False))):
-            res, _, _ = _run(fr, cfg)
+            res = _run(fr, cfg)[0]
             conf = np.array([r.confidence for r in res])
             lost = sum(r.status == "lost" for r in res)
             nme = [np.linalg.norm(r.landmarks - b, axis=1).mean() / np.linalg.norm(b[36] - b[45])
