@@ -1,7 +1,8 @@
 """Tracker benchmarks: speed with a per-stage breakdown, and the ablation without silhouettes / interest points.
 
 Speed (issue 5, target >= 30 fps at 640x480): frames per second on carphone (176x144) and on cap12 resized to
-320x240 and 640x480, one process, each clip tracked ``SPEED_REPEATS`` times round-robin (the machine is shared:
+320x240 and 640x480, one process, OpenCV on one thread as ``facecore track`` runs it (and 640x480 once more with
+OpenCV's default thread count), each clip tracked ``SPEED_REPEATS`` times round-robin (the machine is shared:
 medians over the repeats), with the per-stage breakdown in ms/frame (``FrameResult.timings``: interest = LK of the
 previous frame and key-frames, ransac, landmarks = ERT cascade seeded from the projected model, silhouette,
 fit, corners = new interest points; ``other`` = the rest of ``Tracker.process``: shape, results, bookkeeping) and
@@ -37,20 +38,28 @@ SPEED_REPEATS = 3
 STAGES = ("interest", "ransac", "landmarks", "silhouette", "fit", "corners")
 
 
-def _run(frames, config=None):
-    """Track ``frames`` with a fresh tracker: (results, wall seconds, CPU seconds, stage seconds summed)."""
+def _run(frames, config=None, cv_threads=1):
+    """Track ``frames`` with a fresh tracker: (results, wall seconds, CPU seconds, stage seconds summed).
+
+    ``cv_threads``: OpenCV threads during the clip, 1 as ``facecore track`` runs it (``track_video``), None = leave
+    OpenCV's default."""
+    import contextlib
+
+    from facecore.track.blas import opencv_threads
     from facecore.track.tracker import Tracker
 
     h, w = frames[0].shape[:2]
     tr = Tracker(w, h, config=config)
     res, stages = [], {}
-    t0, c0 = time.perf_counter(), time.process_time()
-    for i, im in enumerate(frames):
-        r = tr.process(im, index=i)
-        for k, v in r.timings.items():
-            stages[k] = stages.get(k, 0.0) + v
-        res.append(r)
-    return res, time.perf_counter() - t0, time.process_time() - c0, stages
+    with opencv_threads(cv_threads) if cv_threads else contextlib.nullcontext():
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i, im in enumerate(frames):
+            r = tr.process(im, index=i)
+            for k, v in r.timings.items():
+                stages[k] = stages.get(k, 0.0) + v
+            res.append(r)
+        sec, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return res, sec, cpu, stages
 
 
 def _speed_rows(clips, repeats):
@@ -58,11 +67,18 @@ def _speed_rows(clips, repeats):
     import os
     import statistics
 
+    import cv2
+
+    default_threads = cv2.getNumThreads()
     runs = {label: [] for label, _ in clips}
+    last = clips[-1]
+    runs_default = []
     for _ in range(repeats):
         for label, fr in clips:
             _, sec, cpu, stages = _run(fr)
             runs[label].append((sec, cpu, stages))
+        # the largest size once more with OpenCV's default thread count, for comparison
+        runs_default.append(len(last[1]) / _run(last[1], cv_threads=None)[1])
     try:
         load = "load average %.1f %.1f %.1f" % os.getloadavg()
     except OSError:
@@ -74,7 +90,12 @@ def _speed_rows(clips, repeats):
         fps = [n / sec for sec, _, _ in runs[label]]
         rows.append({"figure": f"track fps {label}", "value": med(fps), "unit": "frames/s", "peer": "target",
                      "peer_value": 30.0, "note": f"median of {repeats} runs of {n} frames (min {min(fps):.1f}, max "
-                                                  f"{max(fps):.1f}), one process, shared 2-core machine, {load}"})
+                                                  f"{max(fps):.1f}), one process, OpenCV on 1 thread as in "
+                                                  f"facecore track, shared 2-core machine, {load}"})
+        if label == last[0]:
+            rows.append({"figure": f"track fps {label}, OpenCV default threads", "value": med(runs_default),
+                         "unit": "frames/s", "note": f"cv2.getNumThreads() = {default_threads}, median of "
+                                                      f"{repeats} runs"})
         rows.append({"figure": f"track CPU {label}", "value": med([1000 * cpu / n for _, cpu, _ in runs[label]]),
                      "unit": "ms/frame", "note": "process CPU time (all threads), median over the runs"})
         stage_ms = {}

@@ -72,3 +72,28 @@ def single_threaded():
 def thread_counts() -> list[int]:
     """Current thread counts of the OpenBLAS libraries found (empty if none)."""
     return [get() for get, _ in _libs()]
+
+
+@contextlib.contextmanager
+def opencv_threads(n: int = 1):
+    """Context manager: OpenCV's thread pool at ``n`` threads inside the block, the previous count restored after.
+
+    For a whole clip (``facecore.track.clip.track_video``), not per frame: ``cv2.setNumThreads`` tears the pool down
+    and rebuilds it (per frame that cost more than it saved). The tracker's OpenCV work is on the face region (LK on
+    ~100 points, corners in the face's box), where a second thread mostly waits for a core on a shared machine:
+    one LK match (forward + backward) at 640x480 took 5.8 ms with 1 thread, 7.5 ms with 2 and 10.8 ms switching
+    per call (2 cores, load average ~6).
+    """
+    try:
+        import cv2
+    except ImportError:  # pragma: no cover - cv2 is a dependency of facecore
+        yield
+        return
+    prev = cv2.getNumThreads()
+    if prev != n:
+        cv2.setNumThreads(int(n))
+    try:
+        yield
+    finally:
+        if prev != n:
+            cv2.setNumThreads(prev)

@@ -12,6 +12,7 @@ import numpy as np
 
 import facecore
 
+from .blas import opencv_threads
 from .trackfile import STATUS_CODES, Track
 from .tracker import Tracker, TrackerConfig
 
@@ -59,7 +60,7 @@ def track_video(path, *, start: int = 0, end: int | None = None, config: Tracker
     results = []
     stage = {}
     t0 = time.perf_counter()
-    with fvideo.open(path) as clip:
+    with fvideo.open(path) as clip, opencv_threads(1):
         n_total = clip.frame_count
         stop = n_total if end is None else min(end, n_total) if n_total else end
         if start < 0 or (stop is not None and stop <= start):
