@@ -3,12 +3,17 @@ ground truth), against per-frame landmarks + PnP.
 
 Clips: ``fdt.calibrate_clips.motion(96, seed)`` (yaw +-25, pitch +-10, roll +-6 deg; a jaw opening, a blink, a
 smile) rendered with Cycles (``fdt.render_cycles``: painted skin texture, brows, lashes, iris/pupil eyes, key/fill/
-rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_dir("renders")``; ~1-2 min per
-clip when not cached). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201, 202), made only of identity
-targets held out of the tracker's identity basis. (Until the Cycles/held-out clips, the thresholds below were set on
-Workbench renders of in-basis identities.) Thresholds are the levels reached (median rotation
-error ~4-5 deg, a +4..5 deg pitch bias, see the report in the git log), not the issue's 2 deg / 5 deg targets,
-which are asserted as non-strict xfail so that reaching them shows up.
+rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_dir("renders")``; ~1 min per
+clip when not cached). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201-203), made only of identity
+targets held out of the tracker's identity basis (1.2-1.6 mm RMS outside it).
+
+Levels reached (2026-12-13, default TrackerConfig): median / p95 rotation error 1.3 / 2.6, 3.1 / 5.1,
+2.4 / 4.0 deg (seeds 201 / 202 / 203) against per-frame landmarks + PnP 5.1 / 7.9, 4.1 / 6.3, 2.3 / 7.0 deg:
+the tracker beats the baseline's p95 on every clip and its median on two of three (203: a tie). Seed 202 keeps a +2.5 deg pitch bias (interest points back-projected onto a
+mesh that is not the performer's; without them 2.0 / 3.5 deg there). The jaw-opening and mouth-corner FAPs follow
+the truth (r 0.8-0.98); the eyelid FAPs do not yet (r 0.35-0.75). The thresholds below are those levels with a
+margin; the issue's targets (median < 2, p95 < 5 deg, every FAP/expression trajectory r > 0.8) are asserted as
+non-strict xfail so that reaching them shows up.
 """
 
 import subprocess
@@ -21,7 +26,7 @@ import pytest
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parent.parent
-SEEDS = (201, 202)
+SEEDS = (201, 202, 203)
 N = 96
 
 
@@ -32,6 +37,7 @@ IDENTITY = "heldout"  # fdt.heldout.heldout_identity(seed): identity targets hel
 @pytest.fixture(scope="module")
 def runs():
     from fdt import calibrate_clips as C
+    from fdt import fap_truth
 
     out = {}
     for seed in SEEDS:
@@ -50,12 +56,14 @@ def runs():
         base = C.pnp_baseline(clip)
         out[seed] = dict(clip=clip, err=C.rotation_errors(est, clip.rot_deg),
                          err_pnp=C.rotation_errors(base, clip.rot_deg), est=est,
-                         corr=C.expression_correlations(exp, names, clip.arkit))
+                         corr=C.expression_correlations(exp, names, clip.arkit),
+                         fap=fap_truth.correlations(exp, names, clip.arkit))
         e = out[seed]
         print(f"seed {seed}: rotation error median {np.nanmedian(e['err']):.2f} p95 {np.nanpercentile(e['err'], 95):.2f}"
               f" deg (PnP baseline {np.nanmedian(e['err_pnp']):.2f} / {np.nanpercentile(e['err_pnp'], 95):.2f});"
               f" pitch bias {np.nanmean(est[:, 0] - clip.rot_deg[:, 0]):+.2f} deg; correlations "
-              + ", ".join(f"{k} {v:.2f}" for k, v in e["corr"].items()))
+              + ", ".join(f"{k} {v:.2f}" for k, v in e["corr"].items())
+              + "; FAPs " + ", ".join(f"{k} {v:.2f}" for k, v in e["fap"].items()))
     return out
 
 
@@ -66,24 +74,34 @@ def _cached(C, seed, rot, arkit):
 def test_rendered_clips_rotation(runs):
     for seed, e in runs.items():
         assert np.isfinite(e["err"]).mean() >= 0.95, f"seed {seed}: tracker lost frames"
-        assert np.nanmedian(e["err"]) < 6.5, f"seed {seed}"
-        assert np.nanpercentile(e["err"], 95) < 10.0, f"seed {seed}"
-        # yaw follows the truth closely; pitch carries the known bias
+        assert np.nanmedian(e["err"]) < 4.0, f"seed {seed}"
+        assert np.nanpercentile(e["err"], 95) < 6.5, f"seed {seed}"
         dyaw = e["est"][:, 1] - e["clip"].rot_deg[:, 1]
-        assert np.nanmean(np.abs(dyaw)) < 2.5, f"seed {seed}"
+        assert np.nanmean(np.abs(dyaw)) < 2.0, f"seed {seed}"
 
 
-def test_rendered_clips_expression(runs):
+def test_rendered_clips_beat_per_frame_pnp(runs):
+    # p95 on every clip; the median over all clips' frames (seed 203 alone: 2.37 vs PnP 2.29 deg, a tie)
     for seed, e in runs.items():
-        # levels reached: jawOpen r 0.45 / 0.88; the smile lands on one side's unit (0.91 / 0.81), the other
-        # side's unit and the blink units are not reliable yet (see the module docstring)
-        assert e["corr"]["jawOpen"] > 0.3, f"seed {seed}"
-        assert max(e["corr"]["mouthSmileLeft"], e["corr"]["mouthSmileRight"]) > 0.7, f"seed {seed}"
+        assert np.nanpercentile(e["err"], 95) < np.nanpercentile(e["err_pnp"], 95), f"seed {seed}"
+    err = np.concatenate([e["err"] for e in runs.values()])
+    err_pnp = np.concatenate([e["err_pnp"] for e in runs.values()])
+    assert np.nanmedian(err) < 0.8 * np.nanmedian(err_pnp)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached: pitch bias of the identity/landmark fit")
+def test_rendered_clips_fap_trajectories(runs):
+    for seed, e in runs.items():
+        f = e["fap"]
+        assert f["open_jaw"] > 0.75, f"seed {seed}: {f}"
+        # a symmetric smile: both mouth corners rise (FAPs 59/60)
+        assert min(f["raise_l_cornerlip_o"], f["raise_r_cornerlip_o"]) > 0.6, f"seed {seed}: {f}"
+        # the blink shows in the eyelid FAPs, weakly
+        assert max(f["close_t_l_eyelid"], f["close_t_r_eyelid"]) > 0.3, f"seed {seed}: {f}"
+
+
+@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached on every clip (pitch bias of seed 202, eyelids)")
 def test_rendered_clips_issue_targets(runs):
     for seed, e in runs.items():
         assert np.nanmedian(e["err"]) < 2.0 and np.nanpercentile(e["err"], 95) < 5.0
         assert np.nanmedian(e["err"]) < np.nanmedian(e["err_pnp"])
-        assert all(v > 0.8 for v in e["corr"].values())
+        assert all(v > 0.8 for v in e["fap"].values())

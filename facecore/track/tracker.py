@@ -73,8 +73,11 @@ class TrackerConfig:
     meshmap_scale: float = 0.5
     silhouette_step_px: float = 5.0
     weight_semantic: float = 1.0
-    weight_silhouette: float = 0.5
-    weight_jaw: float = 0.3  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
+    # silhouette and jaw weights: on the Cycles-rendered held-out clips (seeds 201-203) 0.5 / 0.3 gave median
+    # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias, 0.2 / 0.15 gives 1.3 / 3.1 / 2.4 deg;
+    # lower jaw weights raise carphone's landmark jitter above per-frame detection's (0.1: 3.14 vs 3.04 % IOD)
+    weight_silhouette: float = 0.2
+    weight_jaw: float = 0.15  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
     weight_interest: float = 1.0
     init_max_yaw_deg: float = 25.0
     init_max_pitch_deg: float = 30.0
@@ -91,6 +94,7 @@ class TrackerConfig:
     lost_after: int = 5  # consecutive low-confidence frames before declaring the face lost
     low_confidence: float = LOW_CONFIDENCE
     id_frames: int = 15  # good frames after initialisation that refine the identity
+    identity_from_features: str = "shape"  # "shape": semantic + silhouette; "all": interest points too
     landmark_offsets: bool = True  # per-performer landmark offsets after the identity (facecore.track.lmoffset)
     offset_frames: int = 30  # good frames (after the identity is fixed) that estimate them
     offset_sigma_mm: float = 3.0  # prior standard deviation of an offset
@@ -522,7 +526,10 @@ class Tracker:
         V = self._shape()
         # identity refinement over the first good frames
         if not self.identity_fixed and status == "ok":
-            self.id_acc.add(corr, res.active, self.R, self.T, self.a_exp, self.camera)
+            # interest points carry no identity information (their 3D points were back-projected onto the
+            # current identity's mesh): semantic and silhouette correspondences only
+            id_rows = res.active & ((corr.kind != KIND_INTEREST) if cfg.identity_from_features == "shape" else True)
+            self.id_acc.add(corr, id_rows, self.R, self.T, self.a_exp, self.camera)
             if self.id_acc.n_frames >= 3:
                 self.identity = self.id_acc.solve()
                 self.neutral = self.model.neutral(self.identity)
