@@ -209,8 +209,12 @@ def robust_cost(R, T, X, uv, camera, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, w
     return float(rr.sum()), r2
 
 
+#: Default end of ``refine_pose``: a step below 1e-5 rad (0.0006 deg) and 0.005 mm.
+STEP_TOL = (1e-5, 5e-3)
+
+
 def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM,
-                iters: int = 10, robust: bool = True, prior=None):
+                iters: int = 10, robust: bool = True, prior=None, step_tol=STEP_TOL):
     """Robust Levenberg-Marquardt refinement of ``(R, T)`` on 2D-3D correspondences.
 
     Minimises ``sum_i w_i rho(||proj(R X_i + T) - uv_i||^2 / unit^2)``: each step is a damped Gauss-Newton step
@@ -218,6 +222,9 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
     decreases. ``X`` (N, 3) head frame mm, ``uv`` (N, 2) pixels, ``weights`` (N,) or None.
     ``prior``: optional ``(R_p, T_p, w_rot, w_trans)`` soft pull towards a predicted pose (rad^-2, mm^-2 in units
     of squared normalised residual), used while tracking to keep under-determined frames stable.
+    ``step_tol``: ``(rad, mm)``; the refinement ends at a step smaller than both (None: only when the cost stops
+    decreasing by 1e-7 relative). At the optimum the steps are tiny and do not lower the cost, and without this each
+    call spent its last tries damping them (7 tries per call in the tracker's fit, 2/3 of them below 0.005 deg).
     Returns ``(R, T, inlier_mask, r2)``.
     """
     X = np.asarray(X, dtype=np.float64)
@@ -309,13 +316,17 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
                 continue
             Rn = rodrigues(d[:3]) @ R
             Tn = T + d[3:]
+            # a step below step_tol is the end either way: accepted if it helps, and no damped retries if not
+            tiny = step_tol is not None and (d[:3] @ d[:3] < step_tol[0] ** 2 and d[3:] @ d[3:] < step_tol[1] ** 2)
             cn, r2n = cost_of(Rn, Tn)
             if cn < cost:
                 R, T, r2 = Rn, Tn, r2n
-                converged = cost - cn < 1e-7 * max(cost, 1e-12)
+                converged = tiny or cost - cn < 1e-7 * max(cost, 1e-12)
                 cost = cn
                 lam = max(lam / 10, 1e-7)
                 improved = True
+                break
+            if tiny:
                 break
             lam *= 10
         if not improved or converged:
