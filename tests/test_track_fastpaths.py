@@ -9,7 +9,7 @@ from facecore.track import pose, synthetic
 from facecore.track.camera import Camera
 from facecore.track.deformable import SurfacePoints
 from facecore.track.fit import basis_at
-from facecore.track.interest import backproject, detect_corners, face_corners, track
+from facecore.track.interest import LK_MARGIN_PX, backproject, detect_corners, face_corners, track
 from facecore.track.meshmap import render
 from facecore.track.shape import fit_shape, linear_system, reprojection_sq, solve
 
@@ -74,13 +74,13 @@ def test_lk_on_the_face_region_matches_lk_on_the_whole_image():
     b = cv2.warpAffine(a, M, (640, 480), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     pts = cv2.goodFeaturesToTrack(a[150:330, 230:410], 60, 0.01, 6).reshape(-1, 2) + np.float32([230, 150])
     q_full, ok_full = track(a, b, pts, margin=None)
-    q_roi, ok_roi = track(a, b, pts)
+    q_roi, ok_roi = track(a, b, pts, margin=LK_MARGIN_PX)
     assert ok_full.mean() > 0.9
     np.testing.assert_array_equal(ok_roi, ok_full)
     assert np.abs(q_roi - q_full)[ok_full].max() < 0.05
     assert np.abs(q_roi[ok_roi] - (pts[ok_roi] + [3.3, -2.1])).max() < 0.2  # and both found the motion
     # with initial guesses (the key-frame path) the region covers them too
-    q_init, ok_init = track(a, b, pts, init=pts + [3.0, -2.0])
+    q_init, ok_init = track(a, b, pts, init=pts + [3.0, -2.0], margin=LK_MARGIN_PX)
     assert ok_init.mean() > 0.9 and np.abs(q_init - q_full)[ok_init & ok_full].max() < 0.05
 
 

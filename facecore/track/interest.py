@@ -70,9 +70,14 @@ def face_corners(gray: np.ndarray, V: np.ndarray, triangles: np.ndarray, R, T, c
     return pts[hit], surf
 
 
-#: Margin (px) of the region LK works in around the points: the pyramid's coarsest level (1/8) sees the window
-#: (15 px) plus the pyramid filters' reach at that level, ~80 px at full resolution, plus the motion.
-LK_MARGIN_PX = 96
+#: Margin (px) of the optional LK region (``track(..., margin=LK_MARGIN_PX)``) around the points and their initial
+#: guesses, for the motion between the frames and the window. Measured on 240 LK calls of cap12 at 640x480 against
+#: LK on the whole images (with the region's corner on the pyramid grid): margin 32/64/96 px -> matches differ by
+#: p99 0.002 px, max 0.03 px, the same points kept (99.98 %); 1.8/2.0/2.1 ms per call (forward + backward)
+#: against 2.6 ms. Not the tracker's default: over whole clips cap12's landmark NME came out 1.60-1.64 % IOD in six
+#: runs with the region (margins 64-160) against 1.57-1.59 % in four without (seeds 0-2), cap13 1.92-1.96 against
+#: 1.94-1.97, so the 1.4 ms/frame it saves at 640x480 is left on the table until that is understood.
+LK_MARGIN_PX = 64
 
 
 def _roi(shape, margin, *point_sets):
@@ -84,17 +89,21 @@ def _roi(shape, margin, *point_sets):
         return 0, 0, w, h
     x0, y0 = np.floor(p.min(axis=0)).astype(int) - margin
     x1, y1 = np.ceil(p.max(axis=0)).astype(int) + margin + 1
-    return max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+    # corner on the pyramid's grid (a multiple of 2^maxLevel): the sub-image's pyramid levels then sample the same
+    # pixels as the whole image's (an odd offset shifts every pyramidDown and moves matches by up to 0.1 px)
+    a = 1 << LK_PARAMS["maxLevel"]
+    x0, y0 = (max(0, x0) // a) * a, (max(0, y0) // a) * a
+    return x0, y0, min(w, x1), min(h, y1)
 
 
 def track(prev_gray: np.ndarray, gray: np.ndarray, pts: np.ndarray, init: np.ndarray | None = None,
-          fb_px: float = 1.0, margin: int | None = LK_MARGIN_PX):
+          fb_px: float = 1.0, margin: int | None = None):
     """Match ``pts`` (N, 2) of ``prev_gray`` into ``gray``. Returns ``(new_pts (N, 2), ok (N,) bool)``.
 
     ``init``: optional initial guesses (N, 2) in ``gray`` (e.g. projections under a predicted pose).
-    ``margin``: LK runs on the same sub-image of both frames, the bounding box of ``pts`` and ``init`` grown by
-    ``margin`` px (the pyramids and image derivatives are built on that region only; the face is a small part of
-    a 640x480 picture); None = the whole images.
+    ``margin``: if given, LK runs on the same sub-image of both frames, the bounding box of ``pts`` and ``init``
+    grown by ``margin`` px (the pyramids and image derivatives are built on that region only; the face is a small
+    part of a 640x480 picture; see ``LK_MARGIN_PX``); None (default) = the whole images.
     """
     p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
     n = len(p0)
