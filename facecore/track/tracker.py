@@ -7,7 +7,9 @@ Per tracked frame (thesis method):
 2. **Robust initial pose** from them: random 4-point POSIT hypotheses + the previous pose + a constant-velocity
    prediction, scored with the truncated rho, refined on the inliers (``facecore.track.ransac``).
 3. **Semantic features**: the model's 68 landmarks projected at that pose (jaw landmarks on pose-dependent
-   contour vertices) seed the ERT cascade (``ShapePredictor.predict_from_shape``): no detector box.
+   contour vertices) locate the ERT cascade: by default it runs from its mean shape in the box of the projected
+   landmarks (``semantic_seed="box"``; starting from the projection itself, ``"projection"``, misses half of a
+   blink, see ``Tracker._semantic``): no detector box.
 4. **Silhouette features**: contour of the mesh map at that pose matched to image edges along its normals.
 5. **Hierarchical fit** of pose and expression on all correspondences (``facecore.track.fit``); identity is
    fitted at initialisation and refined over the next good frames, then held.
@@ -65,6 +67,7 @@ class TrackerConfig:
                                                                 pose_iters=4, exp_temporal=2.0, shape_iters=2,
                                                                 tol_deg=0.05, tol_mm=0.1,
                                                                 unit_mm=5.0))
+    semantic_seed: str = "box"  # where the landmark cascade starts: "box" | "projection" | "neutral" (_semantic)
     use_silhouette: bool = True
     use_interest: bool = True
     use_keyframes: bool = True
@@ -74,10 +77,11 @@ class TrackerConfig:
     silhouette_step_px: float = 5.0
     weight_semantic: float = 1.0
     # silhouette and jaw weights: on the Cycles-rendered held-out clips (seeds 201-203) 0.5 / 0.3 gave median
-    # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias, 0.2 / 0.15 gives 1.3 / 3.1 / 2.4 deg;
-    # lower jaw weights raise carphone's landmark jitter above per-frame detection's (0.1: 3.14 vs 3.04 % IOD)
+    # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias, 0.2 / 0.2 gives 1.6 / 3.5 / 2.4 deg
+    # (0.2 / 0.15: 1.3 / 3.0 / 2.5); lower jaw weights raise carphone's landmark jitter towards per-frame
+    # detection's (0.15: 3.01, 0.1: 3.14 vs 3.04 % IOD per frame; 0.2: 2.81)
     weight_silhouette: float = 0.2
-    weight_jaw: float = 0.15  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
+    weight_jaw: float = 0.2  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
     weight_interest: float = 1.0
     init_max_yaw_deg: float = 25.0
     init_max_pitch_deg: float = 30.0
@@ -238,13 +242,27 @@ class Tracker:
         return self.camera.project_head(R, T, pts.eval(V))
 
     def _semantic(self, gray, V, R, T, n_iter: int = 1):
-        """Semantic correspondences: the cascade seeded with the model's projected landmarks; returns the points
-        used in the fit and the predicted image points. (Seeding with the performer's landmark offsets too was
-        measured worse: cap13 NME 3.5 vs 3.0 % IOD, rendered-clip rotation error +1 deg.)"""
+        """Semantic correspondences located by the model projected at ``R, T`` (no detector): returns the points
+        used in the fit and the predicted image points (px).
+
+        ``config.semantic_seed``: ``"box"`` (default) runs the cascade from its mean shape in the box of the
+        projected landmarks; ``"projection"`` starts it from the projected landmarks themselves; ``"neutral"``
+        from the projection of the neutral (expression-free) model. Measured on the Cycles clips 201-203: a
+        cascade started from the projection stays near it, so a blink is half missed (eye-aspect-ratio r with the
+        truth 0.33-0.62 vs 0.71-0.85 from the box; eyelid FAP r 0.35-0.75 vs 0.87-0.95) at equal rotation error;
+        real-video NME 1.9/1.7 % vs 2.3/1.9 % IOD (carphone/cap13). (Seeding with the performer's landmark offsets
+        too was measured worse: cap13 NME 3.5 vs 3.0 % IOD, rendered-clip rotation error +1 deg.)"""
         pts = self._landmark_points(V, R, T)
-        proj = self._project(pts, V, R, T)
+        mode = self.cfg.semantic_seed
+        if mode == "neutral":
+            proj = self._project(self._landmark_points(self.neutral, R, T), self.neutral, R, T)
+        else:
+            proj = self._project(pts, V, R, T)
         if not np.isfinite(proj).all():
             return None, None
+        if mode == "box" and hasattr(self.predictor, "box_from_shape"):
+            box = self.predictor.box_from_shape(proj)
+            return pts, np.asarray(self.predictor.predict(gray, box, mode="subpixel"), float)
         lm = proj
         for _ in range(n_iter):
             lm = self.predictor.predict_from_shape(gray, lm, mode="subpixel")
@@ -540,7 +558,7 @@ class Tracker:
             # the performer's landmark offsets over the next good frames, against the held identity
             act = res.active[:len(sem)].astype(float)
             uv = sem.uv
-            if cfg.offset_reference == "box" and hasattr(self.predictor, "box_from_shape"):
+            if cfg.offset_reference == "box" and cfg.semantic_seed != "box" and hasattr(self.predictor, "box_from_shape"):
                 # the cascade from its own mean shape in the box of the fitted landmarks: free of the seed
                 box = self.predictor.box_from_shape(self._project(self._landmark_points(V, self.R, self.T), V,
                                                                    self.R, self.T))
