@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .robust import DEFAULT_T, DEFAULT_UNIT_MM, normalised_sq, unit_px
+from .robust import DEFAULT_T, DEFAULT_UNIT_MM, unit_px
 
 
 def linear_system(R, T, focal_px, cx, cy, mean_pts, basis_pts, uv):
