@@ -7,13 +7,13 @@ rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_
 clip when not cached). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201-203), made only of identity
 targets held out of the tracker's identity basis (1.2-1.6 mm RMS outside it).
 
-Levels reached (2026-12-13, default TrackerConfig): median / p95 rotation error 1.6 / 3.9, 3.5 / 5.0,
-2.4 / 3.8 deg (seeds 201 / 202 / 203) against per-frame landmarks + PnP 5.1 / 7.9, 4.1 / 6.3, 2.3 / 7.0 deg:
-the tracker beats the baseline's p95 on every clip and its median on two of three (203: a tie). Seed 202 keeps
-a pitch bias (interest points back-projected onto a mesh that is not the performer's; without them 2.0 / 3.5 deg
-there). FAP trajectories vs truth: eyelids r 0.80-0.93, mouth-corner raise 0.66-0.95, jaw 0.61 / 0.90 / 0.85,
-corner stretch -0.13..0.73 (a symmetric smile lands partly on other mouth units). The thresholds below are those
-levels with a margin; the issue's targets (median < 2, p95 < 5 deg, every FAP/expression trajectory r > 0.8) are asserted as
+Levels reached (2026-12-13, default TrackerConfig): median / p95 rotation error 1.4 / 3.4, 3.0 / 4.9,
+2.1 / 3.8 deg (seeds 201 / 202 / 203) against per-frame landmarks + PnP 5.1 / 7.9, 4.1 / 6.3, 2.3 / 7.0 deg:
+the tracker beats the baseline's p95 on every clip and its median on all three (203 narrowly). Seed 202 keeps
+a +2.5 deg pitch bias (interest points back-projected onto a mesh that is not the performer's; without them
+2.0 / 3.5 deg there). FAP trajectories vs truth: eyelids r 0.86-0.97, mouth-corner raise 0.85-0.96, jaw
+0.80 / 0.98 / 0.87, corner stretch 0.30-0.91 (a symmetric smile lands partly on other mouth units). The
+thresholds below are those levels with a margin; the issue's targets (median < 2, p95 < 5 deg, every FAP/expression trajectory r > 0.8) are asserted as
 non-strict xfail so that reaching them shows up.
 """
 

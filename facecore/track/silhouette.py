@@ -90,8 +90,10 @@ def jaw_from_contour(mm: MeshMap, model: DeformableModel, jaw_uv: np.ndarray, ma
 
 
 def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, step_px: float = 6.0,
-                     search_px: float = 8.0, min_strength: float = 6.0) -> SilhouetteMatches:
-    """Silhouette correspondences in the grey image ``gray`` (H, W) uint8 for the mesh map ``mm``."""
+                     search_px: float = 8.0, min_strength: float = 6.0,
+                     surface_points: bool = True) -> SilhouetteMatches:
+    """Silhouette correspondences in the grey image ``gray`` (H, W) uint8 for the mesh map ``mm``; the 3D side of
+    a match is the surface point under the contour sample (``surface_points``) or its nearest vertex."""
     p, nrm, tri = contour_samples(mm, step_px)
     empty = SilhouetteMatches(SurfacePoints.vertices([]), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
                               np.zeros(0))
@@ -112,7 +114,7 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     keep &= (p[:, 0] > margin) & (p[:, 0] < W - 1 - margin) & (p[:, 1] > margin) & (p[:, 1] < H - 1 - margin)
     if not keep.any():
         return empty
-    p, nrm, vert = p[keep], nrm[keep], vert[keep]
+    p, nrm, vert, tv_keep = p[keep], nrm[keep], vert[keep], tv[keep]
     L = max(2, int(np.ceil(search_px)))
     t = np.arange(-L, L + 1, dtype=np.float32)
     xs = (p[:, 0:1] + nrm[:, 0:1] * t).astype(np.float32)
@@ -128,5 +130,31 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     good = strength >= min_strength
     off = tt[j]
     uv = p + nrm * off[:, None]
-    return SilhouetteMatches(SurfacePoints.vertices(vert[good]), uv[good], p[good], nrm[good], strength[good],
-                             int(len(good)))
+    if surface_points:
+        pts = _surface_points(mm, tv_keep[good], p[good])
+    else:
+        pts = SurfacePoints.vertices(vert[good])
+    return SilhouetteMatches(pts, uv[good], p[good], nrm[good], strength[good], int(len(good)))
+
+
+def _surface_points(mm: MeshMap, tv: np.ndarray, p: np.ndarray) -> SurfacePoints:
+    """The surface points under the contour samples ``p`` (N, 2) px: barycentric coordinates of each sample in
+    its projected triangle ``tv`` (N, 3) (clipped to the triangle), so the 2D residual of a match is along the
+    contour normal only. (The nearest vertex instead adds its tangential offset from the sample, several px
+    on the tracking mesh, to every residual.)"""
+    a, b, c = mm.uv[tv[:, 0]], mm.uv[tv[:, 1]], mm.uv[tv[:, 2]]
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    ok = np.abs(den) > 1e-9
+    den = np.where(ok, den, 1.0)
+    w1 = np.where(ok, (d11 * d20 - d01 * d21) / den, 0.0)
+    w2 = np.where(ok, (d00 * d21 - d01 * d20) / den, 0.0)
+    bary = np.clip(np.stack([1.0 - w1 - w2, w1, w2], axis=1), 0.0, None)
+    bary /= np.maximum(bary.sum(1, keepdims=True), 1e-12)
+    bary[~ok] = [1.0, 0.0, 0.0]
+    return SurfacePoints(np.asarray(tv, np.int64), bary)

@@ -77,10 +77,11 @@ class TrackerConfig:
     silhouette_step_px: float = 5.0
     weight_semantic: float = 1.0
     # silhouette and jaw weights: on the Cycles-rendered held-out clips (seeds 201-203) 0.5 / 0.3 gave median
-    # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias, 0.2 / 0.2 gives 1.6 / 3.5 / 2.4 deg
-    # (0.2 / 0.15: 1.3 / 3.0 / 2.5); lower jaw weights raise carphone's landmark jitter towards per-frame
-    # detection's (0.15: 3.01, 0.1: 3.14 vs 3.04 % IOD per frame; 0.2: 2.81)
-    weight_silhouette: float = 0.2
+    # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias; with silhouette matches on the surface
+    # point under each contour sample (not its nearest vertex) 0.4 / 0.2 gives 1.4 / 3.0 / 2.1 deg (p95 3.4 /
+    # 4.9 / 3.8); lower jaw weights raise carphone's landmark jitter towards per-frame detection's (0.15: 3.02,
+    # 0.2: 2.87 vs 3.04 % IOD per frame)
+    weight_silhouette: float = 0.4
     weight_jaw: float = 0.2  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
     weight_interest: float = 1.0
     init_max_yaw_deg: float = 25.0
