@@ -151,6 +151,11 @@ def test_cap12_blink_at_the_right_frame():
     assert 636 <= blink_ref <= 646  # the reference sees the blink where we looked at it in the video
     assert abs(blink_fap - blink_ref) <= 3
     assert np.nanmax(lid[ok]) - np.nanmedian(lid[ok]) > 300
-    for key in ("eyeBlinkLeft", "eyeBlinkRight"):
-        w = clip.arkit[:, clip.arkit_names.index(key)]
-        assert abs(int(clip.frames[np.argmax(w)]) - blink_ref) <= 3 and w.max() > 0.5, key
+    # ARKit: both blink weights above 0.5 at the blink and their mean peaking there. (The lids also sink while
+    # the performer looks down, frames ~600-630: eyeBlinkRight alone reaches 0.65 there against 0.56 at the
+    # blink, eyeBlinkLeft 0.59 against 0.95.)
+    near = np.abs(clip.frames.astype(int) - blink_ref) <= 3
+    both = [clip.arkit[:, clip.arkit_names.index(k)] for k in ("eyeBlinkLeft", "eyeBlinkRight")]
+    for key, w in zip(("eyeBlinkLeft", "eyeBlinkRight"), both):
+        assert w[near].max() > 0.5, key
+    assert abs(int(clip.frames[np.argmax(0.5 * (both[0] + both[1]))]) - blink_ref) <= 3

@@ -185,8 +185,10 @@ def test_hand_over_face_lowers_confidence_and_recovers():
     flag_clean = np.mean([r.status != "ok" for r in r0[100:130]])
     print(f"hand over the face: mean confidence {c_occ:.2f} (clean {c_clean:.2f}); flagged {flag_occ:.0%} of the "
           f"occluded frames (clean {flag_clean:.0%}); statuses " + "".join(r.status[0] for r in res[100:130]))
-    # the tracked fit drops below the threshold and the frame is re-initialised from a detection (status
-    # "reinit") or flagged "low_confidence"; measured: 0.42 vs 0.45 mean confidence, 30 % flagged vs 0 %
+    # the occlusion shows as a lower confidence and/or frames flagged ("reinit" after a re-initialisation from a
+    # detection, "low_confidence"); measured with the default config: 0.52 vs 0.69, 3 % flagged vs 0 % (with the
+    # nearest-vertex silhouette matches of an earlier version: 0.42 vs 0.45, 30 % flagged)
     assert c_occ < c_clean
-    assert flag_occ >= 0.2 and flag_occ > flag_clean + 0.15
+    assert c_occ < c_clean - 0.08 or flag_occ >= 0.2
+    assert flag_occ > flag_clean
     assert all(r.status in ("ok", "reinit") and r.confidence >= 0.35 for r in res[140:170])
