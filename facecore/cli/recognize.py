@@ -1,0 +1,126 @@
+"""``facecore recognize``: enrol performers from clips into a gallery, and say which performer a clip shows."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HELP = "recognise which enrolled performer a clip shows (or enrol performers into a gallery)"
+DESCRIPTION = (
+    "Video face recognition (facecore.recognize). 'facecore recognize enrol NAME VIDEO... -g GALLERY.npz' adds "
+    "the trusted frames of the clips to performer NAME (the gallery is created if missing) and re-learns the "
+    "model; 'facecore recognize VIDEO|IMAGE -g GALLERY.npz' prints the performer (or 'unknown'), the fused "
+    "score (mean distance / learned threshold: above 1 = unknown), the majority vote, the frames used and the "
+    "per-view counts. Faces come from the 3D tracker (every --step-th frame; --source landmarks is faster)."
+)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("inputs", nargs="+", metavar="ARG",
+                        help="VIDEO|IMAGE to recognise, or: enrol NAME VIDEO...")
+    parser.add_argument("-g", "--gallery", required=True, type=Path, metavar="GALLERY.npz",
+                        help="gallery file (read; written by 'enrol')")
+    parser.add_argument("--json", metavar="OUT.json", type=Path, help="write the result as JSON")
+    parser.add_argument("--step", type=int, default=3, metavar="N", help="use every N-th frame (default 3)")
+    parser.add_argument("--start", type=int, default=0, metavar="N", help="first frame (default 0)")
+    parser.add_argument("--end", type=int, default=None, metavar="M", help="stop before frame M (default: end)")
+    parser.add_argument("--source", choices=("tracker", "landmarks"), default="tracker",
+                        help="where the landmarks come from (default tracker; landmarks is ~4x faster)")
+    parser.add_argument("--descriptor", choices=("le", "lbp"), default="le",
+                        help="enrol into a new gallery: LE (learned, default) or LBP descriptor")
+    parser.add_argument("--no-views", action="store_true",
+                        help="enrol into a new gallery: no view (yaw) bins")
+
+
+def _resolve(arg: str) -> Path:
+    from facecore.cli import UserError
+
+    p = Path(arg)
+    if p.exists():
+        if p.is_dir():
+            raise UserError(f"{p}: is a directory")
+        return p
+    from facecore import samples
+
+    if arg in getattr(samples, "SAMPLES", {}):
+        return samples.fetch(arg)
+    raise UserError(f"{arg}: no such file")
+
+
+def _samples(path: Path, args):
+    from facecore.cli import UserError
+    from facecore.recognize.frames import IMAGE_SUFFIXES, RecognizeError, image_samples, video_samples
+    from facecore.video import VideoError
+
+    try:
+        if path.suffix.lower() in IMAGE_SUFFIXES:
+            return image_samples(path)
+        return video_samples(path, start=args.start, stop=args.end, step=args.step, source=args.source)
+    except (RecognizeError, VideoError, FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from exc
+
+
+def run(args) -> int:
+    from facecore.cli import UserError
+    from facecore.recognize.frames import RecognizeError
+    from facecore.recognize.gallery import Gallery
+
+    if args.step < 1:
+        raise UserError(f"--step {args.step}: must be >= 1")
+    enrol = args.inputs[0] == "enrol"
+    if enrol:
+        if len(args.inputs) < 3:
+            raise UserError("usage: facecore recognize enrol NAME VIDEO... -g GALLERY.npz")
+        name, inputs = args.inputs[1], args.inputs[2:]
+    else:
+        if len(args.inputs) != 1:
+            raise UserError("give one VIDEO or IMAGE to recognise (or: enrol NAME VIDEO...)")
+        inputs = args.inputs
+    paths = [_resolve(a) for a in inputs]
+    gpath = args.gallery
+    try:
+        if gpath.exists():
+            gallery = Gallery.load(gpath)
+        elif enrol:
+            gallery = Gallery(descriptor=args.descriptor, views=not args.no_views)
+        else:
+            raise UserError(f"{gpath}: no such gallery file (create it with 'facecore recognize enrol')")
+    except RecognizeError as exc:
+        raise UserError(str(exc)) from exc
+    if enrol:
+        sets = []
+        for p in paths:
+            s = _samples(p, args)
+            print(f"{p}: {len(s)} of {s.frames_sampled} sampled frames used", file=sys.stderr)
+            sets.append(s)
+        try:
+            gallery.enrol(name, sets)
+            gallery.fit()
+        except (RecognizeError, ValueError) as exc:
+            raise UserError(str(exc)) from exc
+        gallery.save(gpath)
+        for i, (n, c) in enumerate(gallery.counts().items()):
+            print(f"{gpath}: {n}: {c} samples, clip threshold {gallery.clip_threshold[i]:.3f}")
+        if len(gallery.names) < 2:
+            print(f"{gpath}: note: with one performer the gallery cannot reliably answer 'unknown'; "
+                  "enrol at least two", file=sys.stderr)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"gallery": str(gpath), "performers": gallery.counts()}) + "\n")
+        return 0
+    if len(gallery) == 0 or not gallery.names:
+        raise UserError(f"{gpath}: the gallery is empty")
+    probe = _samples(paths[0], args)
+    try:
+        r = gallery.recognise(probe)
+    except RecognizeError as exc:
+        raise UserError(f"{gpath}: {exc}") from exc
+    views = ", ".join(f"{k} {v}" for k, v in r.view_counts.items())
+    print(f"{paths[0]}: {r.performer} (fused score {r.score:.3f}; vote {r.vote} "
+          f"{100 * r.vote_fraction:.0f} % of {r.frames_used} frames; views: {views})")
+    if args.json:
+        doc = {"input": str(paths[0]), "gallery": str(gpath), **r.to_json()}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=1) + "\n")
+    return 0
