@@ -23,6 +23,7 @@ SUBCOMMANDS = [
     "samples",
     "landmarks",
     "track",
+    "recognize",
     "fap",
     "avatar",
     "retarget",
