@@ -12,7 +12,8 @@ DESCRIPTION = (
     "the trusted frames of the clips to performer NAME (the gallery is created if missing) and re-learns the "
     "model; 'facecore recognize VIDEO|IMAGE -g GALLERY.npz' prints the performer (or 'unknown'), the fused "
     "score (mean distance / learned threshold: above 1 = unknown), the majority vote, the frames used and the "
-    "per-view counts. Faces come from the 3D tracker (every --step-th frame; --source landmarks is faster)."
+    "per-view counts. Faces come from the 3D tracker (every --step-th frame) or, with --source landmarks, from "
+    "the 2D landmark front end gated by the face detector (not faster; loses tilted heads)."
 )
 
 
@@ -26,7 +27,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--start", type=int, default=0, metavar="N", help="first frame (default 0)")
     parser.add_argument("--end", type=int, default=None, metavar="M", help="stop before frame M (default: end)")
     parser.add_argument("--source", choices=("tracker", "landmarks"), default="tracker",
-                        help="where the landmarks come from (default tracker; landmarks is ~4x faster)")
+                        help="where the landmarks come from (default tracker)")
     parser.add_argument("--descriptor", choices=("le", "lbp"), default="le",
                         help="enrol into a new gallery: LE (learned, default) or LBP descriptor")
     parser.add_argument("--no-views", action="store_true",

@@ -1,16 +1,20 @@
 """Aligned face samples from a video or a still image, only from frames the tracker/detector trusts.
 
 ``source="tracker"`` (default): :class:`facecore.track.tracker.Tracker` runs on every ``step``-th
-frame of ``[start, stop)`` (it follows the face across the skipped frames; tested with steps up to 3
-on the sample clips) and a frame is used when its status is ``"ok"`` and its confidence at least
-``min_confidence``; the landmarks are the tracker's 68 points, the view its yaw
-(``rotation_deg[1]``, MPEG-4 sign: + = the head turns to its own left). About 40-55 ms per frame.
+frame of ``[start, stop)`` (it follows the face across the skipped frames; steps 2-4 measured on
+the sample clips; it must start on a near-frontal frame) and a frame is used when its status is
+``"ok"`` and its confidence at least ``min_confidence``; the landmarks are the tracker's 68 points,
+the view its yaw (``rotation_deg[1]``, MPEG-4 sign: + = the head turns to its own left). About
+40-55 ms per sampled frame.
 
-``source="landmarks"`` (about 4x faster): :class:`facecore.landmarks.video.VideoLandmarker` on the
-sampled frames; a frame is used only when its shape passes the landmarker's loss test *and* the
-frontal Haar cascade finds a face on that frame overlapping the landmarks' box (IoU >= 0.4): on
-carphone the landmarker alone follows the tilted head of frames 85-117 with a wrong shape that
-passes its own test. The view is :func:`facecore.recognize.align.yaw_proxy`.
+``source="landmarks"`` (no 3D model; NOT faster because of the per-frame detector: 39 ms per
+sampled frame against the tracker's 42 in bench_recognize):
+:class:`facecore.landmarks.video.VideoLandmarker` on the sampled frames; a frame is used only when
+its shape passes the landmarker's loss test *and* the frontal Haar cascade finds a face on that
+frame overlapping the landmarks' box (IoU >= 0.4): on carphone the landmarker alone follows the
+tilted head of frames 85-117 with a wrong shape that passes its own test, and with the detector
+gate carphone 80-119 has no usable frame at all. The view is
+:func:`facecore.recognize.align.yaw_proxy`.
 
 Still images: every face the detector finds, landmarks by the predictor from its box.
 """
