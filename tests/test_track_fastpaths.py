@@ -12,16 +12,7 @@ from facecore.track.fit import basis_at
 from facecore.track.interest import LK_MARGIN_PX, backproject, detect_corners, face_corners, track
 from facecore.track.meshmap import render
 from facecore.track.shape import fit_shape, linear_system, reprojection_sq, solve
-
-
-@pytest.fixture(scope="module")
-def model():
-    return synthetic.make_model()
-
-
-@pytest.fixture(scope="module")
-def cam():
-    return Camera.for_image(640, 480)
+from test_track_geometry import cam, model  # noqa: F401  (fixtures: the synthetic model, a 640x480 camera)
 
 
 def _texture(h=480, w=640, seed=0):
