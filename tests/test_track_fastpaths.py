@@ -5,8 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from facecore.track import pose, synthetic
-from facecore.track.camera import Camera
+from facecore.track import pose
 from facecore.track.deformable import SurfacePoints
 from facecore.track.fit import basis_at
 from facecore.track.interest import LK_MARGIN_PX, backproject, detect_corners, face_corners, track
