@@ -100,7 +100,7 @@ def test_rendered_clips_fap_trajectories(runs):
         assert min(f["close_t_l_eyelid"], f["close_t_r_eyelid"]) > 0.7, f"seed {seed}: {f}"
 
 
-@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached on every clip (pitch bias of seed 202, eyelids)")
+@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached on every clip (median > 2 deg on 202/203, mouth-corner stretch FAPs)")
 def test_rendered_clips_issue_targets(runs):
     for seed, e in runs.items():
         assert np.nanmedian(e["err"]) < 2.0 and np.nanpercentile(e["err"], 95) < 5.0
