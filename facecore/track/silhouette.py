@@ -57,6 +57,19 @@ def contour_samples(mm: MeshMap, step_px: float = 6.0):
     return p / mm.scale, nrm, tri
 
 
+def _nearest_vertices(mm: MeshMap, model: DeformableModel, p: np.ndarray, tri: np.ndarray):
+    """For contour samples ``p`` (N, 2) px on triangles ``tri`` (N,): the triangles' vertex ids (N, 3), the
+    nearest of them in the image (N,), and whether that vertex is a silhouette candidate off the artificial
+    contour (N,) bool."""
+    tv = model.triangles[tri]
+    d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
+    vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
+    allowed = np.zeros(model.n_vertices, bool)
+    allowed[model.silhouette_vertices] = True
+    allowed &= ~model.artificial
+    return tv, vert, allowed[vert]
+
+
 def contour_vertices(mm: MeshMap, model: DeformableModel, step_px: float = 2.0):
     """Outer-contour samples (N, 2) px of the mesh map with their nearest model vertex (N,), restricted to
     silhouette candidates off the artificial contour."""
@@ -65,13 +78,7 @@ def contour_vertices(mm: MeshMap, model: DeformableModel, step_px: float = 2.0):
     p, tri = p[ok], tri[ok]
     if not len(p):
         return p, np.zeros(0, np.int64)
-    tv = model.triangles[tri]
-    d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
-    vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
-    allowed = np.zeros(model.n_vertices, bool)
-    allowed[model.silhouette_vertices] = True
-    allowed &= ~model.artificial
-    keep = allowed[vert]
+    _, vert, keep = _nearest_vertices(mm, model, p, tri)
     return p[keep], vert[keep]
 
 
@@ -101,13 +108,7 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     if not ok.any():
         return empty
     p, nrm, tri = p[ok], nrm[ok], tri[ok]
-    tv = model.triangles[tri]  # (N, 3)
-    d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
-    vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
-    allowed = np.zeros(model.n_vertices, bool)
-    allowed[model.silhouette_vertices] = True
-    allowed &= ~model.artificial
-    keep = allowed[vert]
+    tv, vert, keep = _nearest_vertices(mm, model, p, tri)
     # the image border is not an edge of the face
     H, W = gray.shape[:2]
     margin = search_px + 2
@@ -130,6 +131,9 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     good = strength >= min_strength
     off = tt[j]
     uv = p + nrm * off[:, None]
+    # the surface point under the contour sample (barycentric in its projected triangle), so the 2D residual of a
+    # match is along the contour normal only; the nearest vertex instead adds its tangential offset from the
+    # sample (several px on the tracking mesh) to every residual
     if surface_points:
         pts = _surface_points(mm, tv_keep[good], p[good])
     else:
@@ -138,10 +142,10 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
 
 
 def _surface_points(mm: MeshMap, tv: np.ndarray, p: np.ndarray) -> SurfacePoints:
-    """The surface points under the contour samples ``p`` (N, 2) px: barycentric coordinates of each sample in
-    its projected triangle ``tv`` (N, 3) (clipped to the triangle), so the 2D residual of a match is along the
-    contour normal only. (The nearest vertex instead adds its tangential offset from the sample, several px
-    on the tracking mesh, to every residual.)"""
+    """Barycentric surface points of the contour samples ``p`` (N, 2) px in their projected triangles ``tv``
+    (N, 3), clipped to the triangle. Not ``meshmap.barycentric_in``: triangles on the outline are often seen
+    edge-on (near-zero projected area), and those fall back to their first vertex here instead of being
+    divided by a clamped area (measured: the clamped variant moves rendered-clip p95 errors by up to 0.3 deg)."""
     a, b, c = mm.uv[tv[:, 0]], mm.uv[tv[:, 1]], mm.uv[tv[:, 2]]
     v0, v1, v2 = b - a, c - a, p - a
     d00 = (v0 * v0).sum(1)
