@@ -7,13 +7,12 @@ rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_
 clip when not cached). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201-203), made only of identity
 targets held out of the tracker's identity basis (1.2-1.6 mm RMS outside it).
 
-Levels reached (2026-12-13, default TrackerConfig): median / p95 rotation error 1.4 / 3.4, 3.0 / 4.9,
-2.1 / 3.8 deg (seeds 201 / 202 / 203) against per-frame landmarks + PnP 5.1 / 7.9, 4.1 / 6.3, 2.3 / 7.0 deg:
-the tracker beats the baseline's p95 on every clip and its median on all three (203 narrowly). Seed 202 keeps
-a +2.5 deg pitch bias (interest points back-projected onto a mesh that is not the performer's; without them
-2.0 / 3.5 deg there). FAP trajectories vs truth: eyelids r 0.86-0.97, mouth-corner raise 0.85-0.96, jaw
-0.80 / 0.98 / 0.87, corner stretch 0.30-0.91 (a symmetric smile lands partly on other mouth units). The
-thresholds below are those levels with a margin; the issue's targets (median < 2, p95 < 5 deg, every FAP/expression trajectory r > 0.8) are asserted as
+Levels reached (2026-12-14, default TrackerConfig): median / p95 rotation error 1.5 / 3.2, 2.9 / 4.6,
+1.8 / 4.1 deg (seeds 201 / 202 / 203) against per-frame landmarks + PnP 5.1 / 7.9, 4.1 / 6.3, 2.3 / 7.0 deg:
+the tracker beats the baseline's median and p95 on every clip. Seed 202 keeps a +2.3 deg pitch bias (interest
+points back-projected onto a mesh that is not the performer's). FAP trajectories vs truth: eyelids r 0.87-0.96,
+mouth-corner raise 0.89-0.95, jaw 0.80 / 0.98 / 0.85, corner stretch 0.42-0.78 (a symmetric smile lands partly
+on other mouth units). The thresholds below are those levels with a margin; the issue's targets (median < 2, p95 < 5 deg, every FAP/expression trajectory r > 0.8) are asserted as
 non-strict xfail so that reaching them shows up.
 """
 
@@ -100,7 +99,7 @@ def test_rendered_clips_fap_trajectories(runs):
         assert min(f["close_t_l_eyelid"], f["close_t_r_eyelid"]) > 0.7, f"seed {seed}: {f}"
 
 
-@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached on every clip (median > 2 deg on 202/203, mouth-corner stretch FAPs)")
+@pytest.mark.xfail(strict=False, reason="issue 5 targets not reached on every clip (median > 2 deg on 202, mouth-corner stretch FAPs)")
 def test_rendered_clips_issue_targets(runs):
     for seed, e in runs.items():
         assert np.nanmedian(e["err"]) < 2.0 and np.nanpercentile(e["err"], 95) < 5.0
