@@ -78,8 +78,8 @@ class TrackerConfig:
     weight_semantic: float = 1.0
     # silhouette and jaw weights: on the Cycles-rendered held-out clips (seeds 201-203) 0.5 / 0.3 gave median
     # rotation errors 2.9 / 4.4 / 2.3 deg with a +2..4 deg pitch bias; with silhouette matches on the surface
-    # point under each contour sample (not its nearest vertex) 0.4 / 0.2 gives 1.4 / 3.0 / 2.1 deg (p95 3.4 /
-    # 4.9 / 3.8); lower jaw weights raise carphone's landmark jitter towards per-frame detection's (0.15: 3.02,
+    # point under each contour sample (not its nearest vertex) 0.4 / 0.2 gives 1.5 / 2.9 / 1.8 deg (p95 3.2 /
+    # 4.6 / 4.1, with the speed changes); lower jaw weights raise carphone's landmark jitter towards per-frame detection's (0.15: 3.02,
     # 0.2: 2.87 vs 3.04 % IOD per frame)
     weight_silhouette: float = 0.4
     weight_jaw: float = 0.2  # extra factor on the jaw-outline landmarks 0..16 (pose-dependent contour points)
