@@ -8,7 +8,7 @@ import pytest
 from facecore.track import pose
 from facecore.track.deformable import SurfacePoints
 from facecore.track.fit import basis_at
-from facecore.track.interest import LK_MARGIN_PX, backproject, detect_corners, face_corners, track
+from facecore.track.interest import LK_MARGIN_PX, backproject, detect_corners, face_corners, match_lk
 from facecore.track.meshmap import render
 from facecore.track.shape import fit_shape, linear_system, reprojection_sq, solve
 from test_track_geometry import cam, model  # noqa: F401  (fixtures: the synthetic model, a 640x480 camera)
@@ -63,14 +63,14 @@ def test_lk_on_the_face_region_matches_lk_on_the_whole_image():
     M = np.float32([[1, 0, 3.3], [0, 1, -2.1]])  # the picture moved by (3.3, -2.1) px
     b = cv2.warpAffine(a, M, (640, 480), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     pts = cv2.goodFeaturesToTrack(a[150:330, 230:410], 60, 0.01, 6).reshape(-1, 2) + np.float32([230, 150])
-    q_full, ok_full = track(a, b, pts, margin=None)
-    q_roi, ok_roi = track(a, b, pts, margin=LK_MARGIN_PX)
+    q_full, ok_full = match_lk(a, b, pts, margin=None)
+    q_roi, ok_roi = match_lk(a, b, pts, margin=LK_MARGIN_PX)
     assert ok_full.mean() > 0.9
     np.testing.assert_array_equal(ok_roi, ok_full)
     assert np.abs(q_roi - q_full)[ok_full].max() < 0.05
     assert np.abs(q_roi[ok_roi] - (pts[ok_roi] + [3.3, -2.1])).max() < 0.2  # and both found the motion
     # with initial guesses (the key-frame path) the region covers them too
-    q_init, ok_init = track(a, b, pts, init=pts + [3.0, -2.0], margin=LK_MARGIN_PX)
+    q_init, ok_init = match_lk(a, b, pts, init=pts + [3.0, -2.0], margin=LK_MARGIN_PX)
     assert ok_init.mean() > 0.9 and np.abs(q_init - q_full)[ok_init & ok_full].max() < 0.05
 
 
@@ -81,15 +81,15 @@ def test_lk_auto_region_only_on_a_small_face_in_a_large_picture():
     M = np.float32([[1, 0, 2.4], [0, 1, 1.7]])
     b = cv2.warpAffine(a, M, (640, 480), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     small = cv2.goodFeaturesToTrack(a[200:280, 280:360], 30, 0.01, 6).reshape(-1, 2) + np.float32([280, 200])
-    q_auto, ok_auto = track(a, b, small)
-    q_roi, ok_roi = track(a, b, small, margin=LK_MARGIN_PX)
-    q_full, _ = track(a, b, small, margin=None)
+    q_auto, ok_auto = match_lk(a, b, small)
+    q_roi, ok_roi = match_lk(a, b, small, margin=LK_MARGIN_PX)
+    q_full, _ = match_lk(a, b, small, margin=None)
     np.testing.assert_array_equal(q_auto, q_roi)  # a small part of the picture: the region
     np.testing.assert_array_equal(ok_auto, ok_roi)
     assert not np.array_equal(q_auto, q_full)  # (it is a different computation, not the whole images again)
     wide = cv2.goodFeaturesToTrack(a[60:420, 80:560], 60, 0.01, 6).reshape(-1, 2) + np.float32([80, 60])
-    q_auto, ok_auto = track(a, b, wide)
-    q_full, ok_full = track(a, b, wide, margin=None)
+    q_auto, ok_auto = match_lk(a, b, wide)
+    q_full, ok_full = match_lk(a, b, wide, margin=None)
     np.testing.assert_array_equal(q_auto, q_full)  # the region would be most of the picture: whole images
     np.testing.assert_array_equal(ok_auto, ok_full)
     assert ok_full.mean() > 0.9 and np.abs(q_full[ok_full] - (wide[ok_full] + [2.4, 1.7])).max() < 0.2

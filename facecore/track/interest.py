@@ -71,7 +71,7 @@ def face_corners(gray: np.ndarray, V: np.ndarray, triangles: np.ndarray, R, T, c
     return pts[hit], surf
 
 
-#: Margin (px) of the LK region (``track(..., margin=...)``) around the points and their initial guesses, for the
+#: Margin (px) of the LK region (``match_lk(..., margin=...)``) around the points and their initial guesses, for the
 #: motion between the frames and the window. Matches on the region differ from whole-image LK only by the pyramid's
 #: border handling at the region's edge (hundredths of a pixel at most; ``tests/test_track_fastpaths.py``).
 LK_MARGIN_PX = 64
@@ -97,9 +97,10 @@ def _roi(shape, margin, *point_sets):
     return x0, y0, min(w, x1), min(h, y1)
 
 
-def track(prev_gray: np.ndarray, gray: np.ndarray, pts: np.ndarray, init: np.ndarray | None = None,
-          fb_px: float = 1.0, margin: int | str | None = "auto"):
-    """Match ``pts`` (N, 2) of ``prev_gray`` into ``gray``. Returns ``(new_pts (N, 2), ok (N,) bool)``.
+def match_lk(prev_gray: np.ndarray, gray: np.ndarray, pts: np.ndarray, init: np.ndarray | None = None,
+             fb_px: float = 1.0, margin: int | str | None = "auto"):
+    """Match ``pts`` (N, 2) of ``prev_gray`` into ``gray`` by pyramidal Lucas-Kanade. Returns ``(new_pts (N, 2),
+    ok (N,) bool)``; ``ok``: found both ways, the backward match within ``fb_px`` px of the start, inside the image.
 
     ``init``: optional initial guesses (N, 2) in ``gray`` (e.g. projections under a predicted pose).
     ``margin``: an int: LK runs on the same sub-image of both frames, the bounding box of ``pts`` and ``init``

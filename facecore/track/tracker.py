@@ -50,7 +50,7 @@ from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, 
 from .deformable import DeformableModel, SurfacePoints
 from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame
 from .identity import IdentityAccumulator
-from .interest import face_corners, track
+from .interest import face_corners, match_lk
 from .keyframes import Keyframe, KeyframeStore
 from .lmoffset import LandmarkOffsets
 from .meshmap import render
@@ -418,7 +418,7 @@ class Tracker:
         # 1. interest points: previous frame + key-frames
         t = _time.perf_counter()
         if cfg.use_interest and len(self.prev_pts):
-            p1, ok = track(self.prev_gray, gray, self.prev_pts)
+            p1, ok = match_lk(self.prev_gray, gray, self.prev_pts)
             attempted += len(ok)
             matched += int(ok.sum())
             if ok.any():
@@ -429,7 +429,7 @@ class Tracker:
                 good = np.isfinite(init).all(axis=1)
                 if good.sum() < 4:
                     continue
-                q, ok2 = track(kf.gray, gray, kf.pts[good], init=init[good].astype(np.float32))
+                q, ok2 = match_lk(kf.gray, gray, kf.pts[good], init=init[good].astype(np.float32))
                 attempted += len(ok2)
                 matched += int(ok2.sum())
                 if ok2.any():
