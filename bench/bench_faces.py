@@ -1,4 +1,4 @@
-"""Several faces in view: what the clip driver's extra detection costs (``facecore.track.clip.DETECT_EVERY``).
+"""Several faces in view: what the clip driver's extra detection costs (``facecore.track.driver.DETECT_EVERY``).
 
 While the tracker tracks, ``track_to_file`` runs the tracker's face detector itself every ``DETECT_EVERY``
 frames to notice a face that comes into view. Per sample clip:
@@ -23,7 +23,7 @@ CLIPS = ("carphone", "cap13", "cap12")
 
 def run(ctx):
     from facecore import video
-    from facecore.track.clip import DETECT_EVERY, track_video
+    from facecore.track.driver import DETECT_EVERY, track_video
     from facecore.track.tracker import _default_detector
 
     det = _default_detector()

@@ -1,4 +1,4 @@
-"""Memory over a long clip: resident memory of ``facecore.track.clip.track_to_file`` (what ``facecore track``
+"""Memory over a long clip: resident memory of ``facecore.track.driver.track_to_file`` (what ``facecore track``
 runs) streaming 20,000 frames into a TRACK.npz.
 
 The clip is carphone's 120 frames played forwards and backwards (so the motion stays continuous) and written
@@ -77,7 +77,7 @@ def _frame_result_bytes(imgs, n: int = 200) -> float:
 
 
 def run(ctx):
-    from facecore.track.clip import track_to_file
+    from facecore.track.driver import track_to_file
     from facecore.track.trackfile import Track, columns
     from facecore.track.tracker import TrackerConfig
 

@@ -249,7 +249,7 @@ def peers(clip: Path, timeout: float = 1800) -> dict:
 def track_clip(clip: Path, cache: bool = True):
     """facecore's track of ``clip`` with the defaults (``facecore track``), cached by clip + facecore source."""
     from facecore.paths import cache_dir, sha256_file
-    from facecore.track.clip import track_video
+    from facecore.track.driver import track_video
     from facecore.track.trackfile import Track
 
     folder = cache_dir("fidelity-tracks")

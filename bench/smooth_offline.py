@@ -64,7 +64,7 @@ def raw_path(clip: Path) -> Path:
 
 
 def record(name: str, force: bool = False) -> Path:
-    from facecore.track.clip import track_video
+    from facecore.track.driver import track_video
     from facecore.track.deformable import SurfacePoints
     from facecore.track.tracker import Tracker
     from facecore import video as fvideo

@@ -23,9 +23,9 @@ pytestmark = pytest.mark.slow
 
 def _tracker():
     try:
-        from facecore.track.clip import track_video
+        from facecore.track.driver import track_video
     except ImportError as exc:
-        pytest.skip(f"the tracker (facecore.track.clip) is missing: {exc}")
+        pytest.skip(f"the tracker (facecore.track.driver) is missing: {exc}")
     return track_video
 
 

@@ -49,7 +49,7 @@ def _synthetic_track(n=4, **kw):
 @pytest.fixture(scope="module")
 def real_track(tmp_path_factory, samples):
     """carphone frames 0-15 tracked in-process (a real TRACK.npz)."""
-    from facecore.track.clip import track_video
+    from facecore.track.driver import track_video
 
     d = tmp_path_factory.mktemp("real")
     frames, fps = _carphone(samples, 16)
@@ -318,7 +318,7 @@ def test_item9_streamed_track_equals_the_per_frame_results(samples, tmp_path):
     """track_to_file spools each frame's values to disk in chunks and assembles the TRACK.npz at the end: the file
     holds exactly what the tracker returned frame by frame (chunk boundaries included), and nothing is at -o
     (and no spool is left) when tracking fails part way."""
-    from facecore.track import clip as tclip
+    from facecore.track import driver
     from facecore.track.trackfile import TrackWriter, columns
     from facecore.track.tracker import Tracker
 
@@ -329,12 +329,12 @@ def test_item9_streamed_track_equals_the_per_frame_results(samples, tmp_path):
     tr = Tracker(frames[0].shape[1], frames[0].shape[0])
     results = [tr.process(f) for f in decoded]
     # the reference: the per-frame results assembled in memory, column by column
-    rows = [tclip.frame_values(r) for r in results]
+    rows = [driver.frame_values(r) for r in results]
     arrays = {k: np.array([row[k] for row in rows], dt).reshape((len(rows),) + shape)
               for k, (shape, dt) in columns(tr.model.k_exp).items()}
-    listed = Track(**tclip._header(str(video), fps, frames[0].shape[1], frames[0].shape[0], tr),
+    listed = Track(**driver._header(str(video), fps, frames[0].shape[1], frames[0].shape[0], tr),
                    identity=np.asarray(tr.identity, np.float32), meta={}, **arrays)
-    summary = tclip.track_to_file(video, tmp_path / "s.npz")
+    summary = driver.track_to_file(video, tmp_path / "s.npz")
     streamed = Track.load(summary.path)
     assert summary.n_frames == 12 and summary.n_usable == int(listed.usable().sum())
     for name in ("frame", "time", "status", "confidence", "quaternion", "rotation_deg", "translation", "expression",
@@ -342,10 +342,10 @@ def test_item9_streamed_track_equals_the_per_frame_results(samples, tmp_path):
         a, b = getattr(streamed, name), getattr(listed, name)
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
     # chunks of 5, 5, 2 give the same file content as one chunk
-    head = tclip._header(video, fps, frames[0].shape[1], frames[0].shape[0], tr)
+    head = driver._header(video, fps, frames[0].shape[1], frames[0].shape[0], tr)
     with TrackWriter(tmp_path / "k.npz", chunk=5, **head) as w:
         for r in results:
-            w.append(tclip.frame_values(r))
+            w.append(driver.frame_values(r))
         w.close(tr.identity, {"x": 1})
     k = Track.load(tmp_path / "k.npz")
     assert k.meta == {"x": 1} and k.principal_point == listed.principal_point
@@ -354,7 +354,7 @@ def test_item9_streamed_track_equals_the_per_frame_results(samples, tmp_path):
     with pytest.raises(TrackFileError, match=r"bad.npz: frame 3 \(entry 5\): frame numbers must"):
         with TrackWriter(tmp_path / "bad.npz", chunk=5, **head) as w:
             for i, r in enumerate(results[:8]):
-                w.append({**tclip.frame_values(r), "frame": i if i < 5 else i - 2})
+                w.append({**driver.frame_values(r), "frame": i if i < 5 else i - 2})
             w.close(tr.identity)
     # the spool has no name in the folder while tracking (so a process killed part way, even by SIGKILL, leaves
     # nothing), and a failure part way (here the progress callback) leaves the old -o untouched
@@ -367,7 +367,7 @@ def test_item9_streamed_track_equals_the_per_frame_results(samples, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        tclip.track_to_file(video, tmp_path / "old.npz", progress=stop)
+        driver.track_to_file(video, tmp_path / "old.npz", progress=stop)
     assert (tmp_path / "old.npz").read_bytes() == b"previous"
     assert during[-1] == sorted(p.name for p in tmp_path.iterdir()) == ["c.avi", "k.npz", "old.npz", "s.npz"]
 
@@ -432,7 +432,7 @@ def test_item10_a_face_entering_mid_track_is_noticed_within_detect_every_frames(
     """The detector runs at initialisation only; the clip driver runs it every DETECT_EVERY tracked frames, so a
     second face that comes into view at frame 2 is reported once, with the frame it was seen at, in the warning
     and the header, and the tracker stays on the face it started on (left, x < 180)."""
-    from facecore.track.clip import DETECT_EVERY
+    from facecore.track.driver import DETECT_EVERY
 
     enters = 2
     pics, fps = _second_face_enters(samples, DETECT_EVERY + 8, enters)

@@ -84,7 +84,7 @@ def settings_for(argv: list[str]) -> dict:
     """The ``meta["settings"]`` a ``facecore track VIDEO -o X.npz *argv`` run writes (for cache checks)."""
     import argparse
 
-    from facecore.track.clip import tracker_settings
+    from facecore.track.driver import tracker_settings
 
     p = argparse.ArgumentParser(prog="facecore track")
     add_arguments(p)
@@ -98,7 +98,7 @@ def run(args) -> int:
 
     from facecore import paths
     from facecore.cli import UserError
-    from facecore.track.clip import track_to_file
+    from facecore.track.driver import track_to_file
     from facecore.track.trackfile import Track
 
     path = Path(args.video)

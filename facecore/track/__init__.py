@@ -3,7 +3,7 @@
 Module map, in pipeline order (one stage per file; the per-frame order is in ``tracker``'s docstring):
 
 Driver and output
-    ``clip``        clip driver: a video file -> ``Track`` (``track_video``), overlay video, face-count summary
+    ``driver``      the clip driver: a video file -> ``Track`` (``track_video``), overlay video, face-count summary
     ``tracker``     the streaming tracker: ``Tracker.process(frame) -> FrameResult``; initialisation, tracking,
                     recovery, and the order of the stages below
     ``trackfile``   the track file (``TRACK.npz`` / JSON) the tracker writes and the FAP stage reads

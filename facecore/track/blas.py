@@ -77,7 +77,7 @@ def thread_counts() -> list[int]:
 def opencv_threads(n: int = 1):
     """Context manager: OpenCV's thread pool at ``n`` threads inside the block, the previous count restored after.
 
-    For a whole clip (``facecore.track.clip.track_video``), not per frame: ``cv2.setNumThreads`` tears the pool down
+    For a whole clip (``facecore.track.driver.track_video``), not per frame: ``cv2.setNumThreads`` tears the pool down
     and rebuilds it (per frame that cost more than it saved). The tracker's OpenCV work is on the face region (LK on
     ~100 points, corners in the face's box), where a second thread mostly waits for a core on a shared machine
     (``bench/bench_track.py`` times 640x480 once more with OpenCV's default thread count).

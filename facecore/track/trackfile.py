@@ -50,7 +50,7 @@ def columns(k_exp: int) -> dict:
 
 
 def faces_warning(meta) -> str | None:
-    """A one-line warning when a track header's ``meta["faces"]`` (written by ``facecore.track.clip``) says the
+    """A one-line warning when a track header's ``meta["faces"]`` (written by ``facecore.track.driver``) says the
     detector saw several faces, else None."""
     f = meta.get("faces") if isinstance(meta, dict) else None
     if not isinstance(f, dict):
@@ -122,7 +122,7 @@ class Track:
     def made_from(self, video_sha256: str, settings: dict) -> bool:
         """True when this track is current (``is_current``) and its header says it was made from a video with
         these bytes (``meta["video_sha256"]``) with these tracker settings (``meta["settings"]``, see
-        ``facecore.track.clip.tracker_settings``): the check before a cached track is reused."""
+        ``facecore.track.driver.tracker_settings``): the check before a cached track is reused."""
         return (self.is_current() and isinstance(self.meta, dict)
                 and self.meta.get("video_sha256") == video_sha256 and self.meta.get("settings") == settings)
 
