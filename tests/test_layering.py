@@ -3,6 +3,8 @@
 * Nothing under ``facecore/`` imports ``bpy`` or the add-on package ``facecore_blender`` except the CLI commands
   that need Blender, and those import only the gateway ``facecore_blender.headless``, inside a function (lazily).
 * The MPEG-4 facts have one owner, ``facecore.fap.table``: the other modules hold the same objects.
+* Nothing under ``facecore/`` or ``blender_addon/`` imports the repository-only packages ``fdt``, ``groundtruth``,
+  ``bench`` or ``tests`` (they are not installed).
 * ``facecore.retarget.rotation`` uses ``facecore.track.pose``'s quaternion conversions; its head-frame Euler angles
   follow ``pose``'s conventions exactly.
 """
@@ -80,6 +82,23 @@ def test_gateway_defines_what_the_commands_call():
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "headless":
                 used.add(node.attr)
     assert used and used <= defined, f"used but not defined in the gateway: {sorted(used - defined)}"
+
+
+REPO_ONLY = ("fdt", "groundtruth", "bench", "tests")  # repository folders the wheel and the extension do not ship
+
+
+def test_shipped_code_never_imports_the_repository_only_folders():
+    """``facecore/`` and ``blender_addon/`` run installed, without the build scripts, ground truth, benchmarks or
+    tests beside them: no import (at any level) of those top-level packages."""
+    bad = []
+    for folder in ("facecore", "blender_addon"):
+        for p in sorted((REPO / folder).rglob("*.py")):
+            for name, line, _ in _imports(ast.parse(p.read_text())):
+                if name.split(".")[0] in REPO_ONLY:
+                    bad.append(f"{p.relative_to(REPO).as_posix()}:{line}: imports {name}")
+    assert not bad, "\n".join(bad)
+    assert [n for n, _, _ in _imports(ast.parse("from groundtruth import x\ndef f():\n    import fdt.source\n"))
+            if n.split(".")[0] in REPO_ONLY] == ["groundtruth.x", "fdt.source"]
 
 
 def test_mpeg4_facts_have_one_owner():

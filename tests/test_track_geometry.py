@@ -3,18 +3,19 @@
 import numpy as np
 import pytest
 
-from facecore.track import pose, posit, synthetic
+from facecore.track import pose, posit
 from facecore.track.camera import Camera
 from facecore.track.confidence import LOW_CONFIDENCE, confidence
 from facecore.track.deformable import SurfacePoints
 from facecore.track.fit import KIND_INTEREST, KIND_SEMANTIC, Correspondences, FitConfig, fit_frame
 from facecore.track.ransac import ransac_pose
 from facecore.track.shape import fit_shape, linear_system, solve
+from groundtruth import synthetic_head
 
 
 @pytest.fixture(scope="module")
 def model():
-    return synthetic.make_model()
+    return synthetic_head.make_model()
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +134,7 @@ def test_hierarchical_fit_single_frame(model, cam):
     a_exp = np.array([0.8, 0.3, 0.0, 0.6, 0.0, 0.0, 0.9, 0.2])
     V = model.shape(a_exp=a_exp)
     Rt, Tt = pose.euler_to_matrix([-10, 25, 8]), np.array([15.0, 5.0, 620.0])
-    sem, suv, inter, iuv, bad, _ = synthetic.observe(model, V, Rt, Tt, cam, rng, n_interest=200, noise_px=0.5,
+    sem, suv, inter, iuv, bad, _ = synthetic_head.observe(model, V, Rt, Tt, cam, rng, n_interest=200, noise_px=0.5,
                                                     outlier_frac=0.2, occluder_frac=0.0)
     corr = Correspondences.concat([Correspondences.make(sem, suv, KIND_SEMANTIC),
                                    Correspondences.make(inter, iuv, KIND_INTEREST)])
@@ -156,7 +157,7 @@ def test_synthetic_sequences_acceptance(model, cam):
     +-30 deg pitch/roll, expression trajectories, 1 px noise, 20 % gross outliers and an occluder."""
     rot, tr, est, true = [], [], [], []
     for seed in range(4):
-        r = synthetic.run_sequence(model, cam, n_frames=60, seed=seed, n_interest=200, noise_px=1.0,
+        r = synthetic_head.run_sequence(model, cam, n_frames=60, seed=seed, n_interest=200, noise_px=1.0,
                                    outlier_frac=0.2, occluder_frac=0.15, cfg=FitConfig(beta_id=2.0))
         assert np.abs(r["euler_true"][:, 1]).max() > 50  # the motion really reaches far yaws
         rot.append(r["rot_err_deg"])

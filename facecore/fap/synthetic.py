@@ -1,11 +1,16 @@
-"""A synthetic, FDT-shaped face deformation table with known ground truth (tests and benchmarks).
+"""A synthetic, FDT-shaped face deformation table with known ground truth.
+
+It ships with the library, not with the tests' ground truth (``groundtruth/``), because the run time uses it:
+``facecore avatar --synthetic`` and the demo avatar when the real head model is unavailable build their stand-in
+head from it (``facecore.retarget.avatar_spec.synthetic_sources``). The FAP tests and ``bench/bench_fap.py`` use
+it as ground truth.
 
 It mimics what ``facecore.fdt.load()`` provides, with the same shapes and units, on a flat grid of
 vertices around a face-sized region in the MPEG-4 head frame (mm; +x = face's left, +y = up, +z =
 forward): for each observable FAP a smooth Gaussian bump centred on its feature point, moving along
 the FAP's positive direction by ``FAPU0/1024`` mm per FAP unit at the FP. Inner and outer lip FPs lie
 4-6 mm apart and open_jaw moves the whole chin, so the basis has the near-collinearities of a real
-face table. Nothing here is used at run time on real data.
+face table. Nothing here is fitted to data.
 """
 
 from __future__ import annotations

@@ -37,5 +37,4 @@ Per-frame results
 
 Support
     ``blas``        one-thread BLAS / OpenCV contexts for the small per-frame linear algebra
-    ``synthetic``   synthetic head and observations with known ground truth (tests, benchmarks)
 """

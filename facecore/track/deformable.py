@@ -6,7 +6,7 @@ Head frame (MPEG-4: +x = the face's own left, +y up, +z forward), millimetres. A
 tracker (semantic landmark, silhouette sample, interest point) is such a surface point.
 
 ``DeformableModel.from_head_model(m)`` adapts the object returned by ``facecore.model.load()``;
-``facecore.track.synthetic`` builds one with known bases for tests.
+``groundtruth.synthetic_head`` builds one with known bases for tests.
 """
 
 from __future__ import annotations

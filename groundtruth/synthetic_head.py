@@ -1,4 +1,4 @@
-"""Synthetic deformable head and synthetic 2D-3D observations with known ground truth (tests, benchmarks).
+"""Synthetic deformable head and synthetic 2D-3D observations with known ground truth (for the tracker's tests).
 
 The head is the front of an ellipsoid (half-axes 75 x 110 x 95 mm, head frame: +x = face's left, +y up,
 +z forward) with a nose, a smooth identity basis (normal displacements of low spatial frequency, sigma 1) and
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .deformable import DeformableModel, SurfacePoints
+from facecore.track.deformable import DeformableModel, SurfacePoints
 
 _A, _B, _C = 75.0, 110.0, 95.0
 
@@ -241,11 +241,11 @@ def run_sequence(model: DeformableModel, camera, n_frames: int = 60, seed: int =
     the camera and are outside the occluder (a smile on the hidden side of a profile view, or a blink behind
     the occluder, cannot be measured by any tracker).
     """
-    from .fit import KIND_INTEREST, KIND_SEMANTIC, Correspondences, FitConfig, fit_frame
-    from .pose import rotation_angle_deg, euler_to_matrix
-    from .posit import solve_pnp
-    from .ransac import ransac_pose
-    from .identity import IdentityAccumulator
+    from facecore.track.fit import KIND_INTEREST, KIND_SEMANTIC, Correspondences, FitConfig, fit_frame
+    from facecore.track.pose import rotation_angle_deg, euler_to_matrix
+    from facecore.track.posit import solve_pnp
+    from facecore.track.ransac import ransac_pose
+    from facecore.track.identity import IdentityAccumulator
 
     cfg = cfg or FitConfig()
     rng = np.random.default_rng(seed)
