@@ -229,7 +229,7 @@ def _fresh_segment(path, a, b, step, own_front_end):
     from facecore import video
     from facecore.recognize.align import DEFAULT_SIZE
     from facecore.recognize.frames import FaceSample, SampleSet, _patch
-    from facecore.track.blas import opencv_threads
+    from facecore.threads import opencv_threads
     from facecore.track.tracker import Tracker
 
     out = SampleSet(str(path))

@@ -51,7 +51,7 @@ def _run(frames, config=None, cv_threads=1):
     OpenCV's default."""
     import contextlib
 
-    from facecore.track.blas import opencv_threads
+    from facecore.threads import opencv_threads
     from facecore.track.tracker import Tracker
 
     h, w = frames[0].shape[:2]

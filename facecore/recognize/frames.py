@@ -240,7 +240,7 @@ def video_samples(path, *, start: int = 0, stop: int | None = None, step: int = 
             raise RecognizeError(f"{path}: empty frame range [{start}, {stop_}) (the video has {n} frames)")
         frames = clip.frames(start, stop_, step=step)
         if source == "tracker":
-            from facecore.track.blas import opencv_threads
+            from facecore.threads import opencv_threads
             from facecore.track.tracker import Tracker
 
             with opencv_threads(1):

@@ -34,7 +34,4 @@ Estimation
 Per-frame results
     ``confidence``  confidence ``exp(-mean rho)`` and its adjustments (image support, texture, flip)
     ``smoothing``   causal One-Euro smoothing of the reported pose and expression
-
-Support
-    ``blas``        one-thread BLAS / OpenCV contexts for the small per-frame linear algebra
 """

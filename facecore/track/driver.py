@@ -27,7 +27,7 @@ import numpy as np
 
 import facecore
 
-from .blas import opencv_threads
+from ..threads import opencv_threads
 from .trackfile import FOLLOWED_FACE, STATUS_CODES, Track, TrackSummary, TrackWriter
 from .tracker import Tracker, TrackerConfig
 

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from .blas import single_threaded
+from ..threads import single_threaded
 from .priors import observable_exp_sigma
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, is_flip

@@ -1,10 +1,13 @@
-"""Run the tracker's small linear algebra on one BLAS thread.
+"""Thread pinning for the library's small, many-times-repeated work (one owner for the tracker and recognition).
 
-The tracker's matrices are small (a few hundred rows, < 150 columns). Multi-threaded OpenBLAS spends more time
-synchronising its threads than computing on them, and on a loaded machine it is several times slower
-(``bench/bench_track.py`` prints the per-stage times). ``single_threaded()`` sets OpenBLAS (the BLAS of the
-numpy/scipy wheels) to one thread for the duration of a ``with`` block and restores the previous count
-afterwards. Where OpenBLAS cannot be found (other BLAS, no ``/proc``) it does nothing.
+``single_threaded()``: OpenBLAS (the BLAS of the numpy/scipy wheels) on one thread for the duration of a ``with``
+block, the previous count restored afterwards; the tracker runs each frame inside it (``facecore.track.tracker``).
+Its matrices are small (a few hundred rows, < 150 columns): multi-threaded OpenBLAS spends more time synchronising
+its threads than computing on them, and on a loaded machine it is several times slower (``bench/bench_track.py``
+prints the per-stage times). Where OpenBLAS cannot be found (other BLAS, no ``/proc``) it does nothing.
+
+``opencv_threads(n)``: OpenCV's thread pool at ``n`` threads for a whole clip (``facecore.track.driver`` while it
+tracks, ``facecore.recognize.frames`` while it reads a clip's faces).
 """
 
 from __future__ import annotations
@@ -66,11 +69,6 @@ def single_threaded():
         with _lock:
             for (_, set_), n in zip(libs, prev):
                 set_(max(1, n))
-
-
-def thread_counts() -> list[int]:
-    """Current thread counts of the OpenBLAS libraries found (empty if none)."""
-    return [get() for get, _ in _libs()]
 
 
 @contextlib.contextmanager
