@@ -24,12 +24,12 @@ FAPS_OF = {"jawOpen": (3,), "eyeBlinkLeft": (19,), "eyeBlinkRight": (20,),
 def _estimator(n_exp: int):
     from facecore import fdt as fdt_mod
     from facecore import model as hm
-    from facecore.fap import calibrate as cal
     from facecore.fap.estimate import FapEstimator
+    from facecore.fap.neutral import Neutral, neutral_fapu0
 
     model, fdt = hm.load(), fdt_mod.load()
-    fapu0 = cal.neutral_fapu0(model, model.mean, fdt)
-    neutral = cal.Neutral(np.arange(1), "first", np.zeros(n_exp), np.array([1.0, 0, 0, 0]), model.mean, fapu0)
+    fapu0 = neutral_fapu0(model, model.mean, fdt)
+    neutral = Neutral(np.arange(1), "first", np.zeros(n_exp), np.array([1.0, 0, 0, 0]), model.mean, fapu0)
     return FapEstimator(model, fdt, neutral, n_exp), list(model.exp_names)
 
 

@@ -168,7 +168,7 @@ def test_real_clip_mixes(bpy_clean, avatar, check, model, carphone_clip):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the default neutral ('rest', facecore.fap.calibrate) averages the settled "
+@pytest.mark.xfail(strict=False, reason="the default neutral ('rest', facecore.fap.neutral) averages the settled "
                    "frames closest to the resting face; on carphone, a talking clip without a still stretch, those "
                    "frames still move the avatar's lips by a few mm each (the first 10 frames, the old 'first' "
                    "neutral, are no longer the reference)")

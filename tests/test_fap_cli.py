@@ -94,7 +94,7 @@ def test_default_neutral_is_the_resting_face_after_the_tracker_settled(track_pat
     """The track has no initialisation frame and no settings: row 0 stands for the initialisation, and the
     tracker's defaults say the identity and the landmark offsets are held from row id_frames + offset_frames on
     (all rows are good up to there); the rest neutral takes none of the frames before."""
-    from facecore.fap import calibrate
+    from facecore.fap import neutral
     from facecore.track.tracker import TrackerConfig
 
     assert main(["fap", str(track_path), "-o", str(tmp_path / "x.fap")]) == 0
@@ -102,7 +102,7 @@ def test_default_neutral_is_the_resting_face_after_the_tracker_settled(track_pat
     line = next(x for x in out.splitlines() if x.startswith("neutral: "))
     assert line.startswith("neutral: rest: ")
     start = TrackerConfig.id_frames + TrackerConfig.offset_frames
-    assert calibrate.settled_row(Track.load(track_path)) == start
+    assert neutral.settled_row(Track.load(track_path)) == start
     first, last = (int(v) for v in line.split(" frames ")[1].split(";")[0].split(".."))
     assert first >= start and last < F
 

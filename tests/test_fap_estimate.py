@@ -4,7 +4,7 @@ head-rotation FAPs relative to the neutral pose, untrusted frames."""
 import numpy as np
 import pytest
 
-from facecore.fap import calibrate as cal
+from facecore.fap import neutral
 from facecore.fap import estimate as est
 from facecore.fap import synthetic, table
 from facecore.fap.filter import SmoothSettings
@@ -111,15 +111,15 @@ def test_user_range_and_auto_neutral(tables):
     e[60:80] = 0.0  # a stretch at the MODEL's neutral (e.g. a tracker glitch): not the performer's
     e[120:140] = rest + rng.normal(0, 0.002, (20, K))  # the calm resting stretch
     track = make_track(model, e, np.zeros((F, 3)))
-    rows, how = cal.choose_neutral_frames(track, "auto", cal.expression_gram(model.exp_basis, K))
+    rows, how = neutral.choose_neutral_frames(track, "auto", neutral.expression_gram(model.exp_basis, K))
     assert how == "auto" and rows.min() >= 120 and rows.max() < 140 and len(rows) == 15
-    n = cal.calibrate(track, model, fdt, (125, 130))
+    n = neutral.measure_neutral(track, model, fdt, (125, 130))
     assert n.method == "range" and list(n.frames) == [125, 126, 127, 128, 129]
-    with pytest.raises(cal.CalibrationError, match="no usable frame in the neutral range 500:510"):
-        cal.calibrate(track, model, fdt, (500, 510))
-    assert cal.parse_range("3:9") == (3, 9)
+    with pytest.raises(neutral.NeutralError, match="no usable frame in the neutral range 500:510"):
+        neutral.measure_neutral(track, model, fdt, (500, 510))
+    assert neutral.parse_range("3:9") == (3, 9)
     with pytest.raises(ValueError):
-        cal.parse_range("9:3")
+        neutral.parse_range("9:3")
 
 
 def _settling_track(model, F=300, seed=2, meta=None):
@@ -154,31 +154,31 @@ def test_rest_neutral_waits_for_the_tracker_and_finds_the_resting_face(tables):
     track, rest = _settling_track(model, meta=cfg)
     # reinit at row 3 counts as the first identity frame; 14 more good frames (rows 4..9, 14..21), then 30 good
     # frames of landmark offsets (rows 22..51): settled from row 52
-    assert cal.settled_row(track) == 52
-    n = cal.calibrate(track, model, fdt)
+    assert neutral.settled_row(track) == 52
+    n = neutral.measure_neutral(track, model, fdt)
     assert n.method == "rest" and n.frames.min() >= 52
-    assert len(n.frames) == int(np.ceil(cal.REST_FRACTION * (track.n_frames - 52)))
+    assert len(n.frames) == int(np.ceil(neutral.REST_FRACTION * (track.n_frames - 52)))
     assert not np.isin(n.frames, np.r_[80:110, 150:180, 220:250]).any()  # no burst frame
     np.testing.assert_allclose(n.expression, rest, atol=0.01)
-    first = cal.calibrate(track, model, fdt, "first")  # the refinement frames: far from the resting face
+    first = neutral.measure_neutral(track, model, fdt, "first")  # the refinement frames: far from the resting face
     assert np.abs(first.expression - rest).max() > 0.05
     # the counts come from the track's own settings; without them, the tracker's defaults
     track.meta = {"settings": {"config": {"id_frames": 5, "offset_frames": 30, "landmark_offsets": False}}}
-    assert cal.settled_row(track) == 8  # rows 3 (reinit), 4..7 good: the identity is held from row 8 on
+    assert neutral.settled_row(track) == 8  # rows 3 (reinit), 4..7 good: the identity is held from row 8 on
     track.meta = {}
-    assert cal.settled_row(track) == 52
+    assert neutral.settled_row(track) == 52
 
 
 def test_rest_neutral_on_a_clip_too_short_to_settle(tables):
     fdt, model = tables
     track, rest = _settling_track(model, F=60)
-    assert cal.settled_row(track) == 52  # 8 settled frames, fewer than N_NEUTRAL: all usable frames are used
-    n = cal.calibrate(track, model, fdt)
+    assert neutral.settled_row(track) == 52  # 8 settled frames, fewer than N_NEUTRAL: all usable frames are used
+    n = neutral.measure_neutral(track, model, fdt)
     usable = np.flatnonzero(track.usable(0.35) & np.isfinite(track.expression).all(axis=1))
     assert n.method == "rest" and set(n.frames) <= set(usable) and n.frames.min() < 52
-    assert len(n.frames) == max(cal.N_NEUTRAL, int(np.ceil(cal.REST_FRACTION * len(usable))))
+    assert len(n.frames) == max(neutral.N_NEUTRAL, int(np.ceil(neutral.REST_FRACTION * len(usable))))
     track.status[4:] = STATUS_CODES["low_confidence"]
-    assert cal.settled_row(track) == track.n_frames  # never settled
+    assert neutral.settled_row(track) == track.n_frames  # never settled
 
 
 def test_lost_frames_are_interpolated_not_solved(tables):

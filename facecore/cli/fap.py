@@ -87,8 +87,9 @@ def run(args) -> int:
     import numpy as np
 
     from facecore.cli import UserError
-    from facecore.fap import calibrate, estimate, fapfile
+    from facecore.fap import estimate, fapfile
     from facecore.fap import filter as ffilter
+    from facecore.fap.neutral import NeutralError, parse_range
     from facecore.track.trackfile import Track, TrackFileError
 
     out = Path(args.output)
@@ -115,7 +116,7 @@ def run(args) -> int:
         neutral = args.neutral
     else:
         try:
-            neutral = calibrate.parse_range(args.neutral)
+            neutral = parse_range(args.neutral)
         except ValueError as exc:
             raise UserError(f"--neutral: {exc}") from None
     if not 0.0 <= args.min_confidence <= 1.0:
@@ -153,7 +154,7 @@ def run(args) -> int:
             opts.ridge = args.ridge
         try:
             clip, rep = estimate.estimate(track, options=opts, name=str(args.track))
-        except (calibrate.CalibrationError, estimate.EstimateError) as exc:
+        except (NeutralError, estimate.EstimateError) as exc:
             raise UserError(str(exc)) from None
         clip.name = Path(args.track).name.split(".")[0] or clip.name
 

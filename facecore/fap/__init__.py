@@ -2,7 +2,7 @@
 
 Pipeline (``facecore fap TRACK.npz -o CLIP.fap``, :func:`facecore.fap.estimate.estimate`):
 
-1. :mod:`~facecore.fap.calibrate`: neutral frames (the resting face once the tracker has fixed the
+1. :mod:`~facecore.fap.neutral`: neutral frames (the resting face once the tracker has fixed the
    identity / first well-tracked / a user range / automatic), the identity shape S_id and the FAPUs
    measured on it (mm, head frame).
 2. :mod:`~facecore.fap.estimate`: per frame dS = S - S_id from the expression coefficients and the

@@ -2,7 +2,7 @@
 
 Per frame, in the head frame (mm): the expression displacement ``dS = S - S_id = E (e - e_n)``
 (``E`` = the model's expression basis, ``e`` the tracker's expression coefficients, ``e_n`` the
-neutral's, see :mod:`facecore.fap.calibrate`), then the bounded least-squares fit of the FDT's FAP
+neutral's, see :mod:`facecore.fap.neutral`), then the bounded least-squares fit of the FDT's FAP
 displacement basis to it (:mod:`facecore.fap.solver`), warm-started from the previous frame.
 
 FAPU scaling: the FDT basis is "mm per ONE FAP unit on the mean head". One FAP unit of the
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from facecore.fap import calibrate as cal
+from facecore.fap.neutral import Neutral, measure_neutral, neutral_fapu0
 from facecore.fap import filter as ffilter
 from facecore.fap import table
 from facecore.fap.clip import N_FAPS, FapClip
@@ -51,7 +51,7 @@ class EstimateOptions:
 
 @dataclass
 class EstimateReport:
-    neutral: cal.Neutral
+    neutral: Neutral
     fap_numbers: list  # FAPs solved by least squares
     unobservable: list  # FAPs of the FDT whose basis is zero on the model
     solved_frames: int
@@ -83,7 +83,7 @@ class FapEstimator:
     """Per-clip precomputation: FAPU-scaled FDT basis, the solver's Gram matrix and the projection
     of the expression basis, so that a frame costs ``P @ (e - e_n)`` plus one small box QP."""
 
-    def __init__(self, model, fdt, neutral: cal.Neutral, n_exp: int, ridge: float = DEFAULT_RIDGE,
+    def __init__(self, model, fdt, neutral: Neutral, n_exp: int, ridge: float = DEFAULT_RIDGE,
                  vertex_weights=None, name: str = "<track>"):
         basis = np.asarray(fdt.basis, dtype=np.float64)
         V = len(model.mean)
@@ -96,7 +96,7 @@ class FapEstimator:
         if isinstance(getattr(fdt, "fapu0", None), dict):
             self.fapu0_mean = {k: float(fdt.fapu0[k]) for k in table.FAPU_NAMES}
         else:
-            self.fapu0_mean = cal.neutral_fapu0(model, model.mean, fdt)
+            self.fapu0_mean = neutral_fapu0(model, model.mean, fdt)
         keep, self.unobservable = [], []
         for j, num in enumerate(ids):
             if num in table.HEAD_ROTATION or num < 3:
@@ -164,7 +164,7 @@ def estimate(track, model=None, fdt=None, options: EstimateOptions | None = None
     if names and tuple(names) != tuple(model.exp_names[:K]):
         raise EstimateError(f"{name}: the track's expression units ({names[:3]}...) are not the model's "
                             f"({list(model.exp_names[:3])}...)")
-    neutral = cal.calibrate(track, model, fdt, options.neutral, options.min_confidence, name)
+    neutral = measure_neutral(track, model, fdt, options.neutral, options.min_confidence, name)
     est = FapEstimator(model, fdt, neutral, K, options.ridge, options.vertex_weights, name)
 
     F = track.n_frames

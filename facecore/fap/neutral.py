@@ -1,5 +1,5 @@
-"""Neutral calibration: which frames show the performer's neutral face, the identity shape S_id, the
-neutral head pose and the FAPUs measured on S_id.
+"""The performer's neutral face: which frames show it, the identity shape S_id, the neutral head pose and the
+FAPUs measured on S_id (what ``facecore fap --neutral`` chooses).
 
 MPEG-4 measures every displacement FAP relative to the *neutral face* (mpeg4_facts §1.1) and in units
 of that face's own proportions (FAPUs, §1.2). The tracker reports per frame the identity coefficients
@@ -52,7 +52,7 @@ AUTO_WINDOW_S = 0.5
 REST_FRACTION = 0.25  # share of the settled frames, closest to the resting face, averaged for the "rest" neutral
 
 
-class CalibrationError(ValueError):
+class NeutralError(ValueError):
     """No usable neutral frames (message names the track and the frames)."""
 
 
@@ -64,7 +64,7 @@ class Neutral:
     method: str  # "rest", "first", "range", "auto"
     expression: np.ndarray  # (K,) neutral expression coefficients e_n
     quaternion: np.ndarray  # (4,) [w, x, y, z] neutral head rotation (head -> camera)
-    shape: np.ndarray | None = None  # (V, 3) S_id in mm, head frame (filled by calibrate())
+    shape: np.ndarray | None = None  # (V, 3) S_id in mm, head frame (filled by measure_neutral())
     fapu0: dict | None = None  # {"IRISD0": mm, ...} measured on S_id
 
     def describe(self, track_frames: np.ndarray | None = None) -> str:
@@ -145,12 +145,12 @@ def choose_neutral_frames(track, method="rest", gram: np.ndarray | None = None,
     ``(start, end)`` frame range. ``gram`` (K, K) is needed for "rest" and "auto"."""
     usable = track.usable(min_confidence) & np.isfinite(track.expression).all(axis=1)
     if not usable.any():
-        raise CalibrationError(f"{name}: no usable frame (all lost or below confidence {min_confidence})")
+        raise NeutralError(f"{name}: no usable frame (all lost or below confidence {min_confidence})")
     if isinstance(method, (tuple, list)):
         start, end = int(method[0]), int(method[1])
         rows = np.flatnonzero(usable & (track.frame >= start) & (track.frame < end))
         if not len(rows):
-            raise CalibrationError(f"{name}: no usable frame in the neutral range {start}:{end} "
+            raise NeutralError(f"{name}: no usable frame in the neutral range {start}:{end} "
                                    f"(the track has frames {int(track.frame.min())}..{int(track.frame.max())})")
         return rows, "range"
     if method == "rest":
@@ -197,8 +197,8 @@ def _auto_window(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
     return np.arange(best, best + W)
 
 
-def calibrate(track, model, fdt=None, method="rest", min_confidence: float = 0.35,
-              name: str = "<track>") -> Neutral:
+def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float = 0.35,
+                    name: str = "<track>") -> Neutral:
     """Choose the neutral frames of ``track`` and compute S_id (mm, head frame) and the FAPUs on it.
 
     FAPUs come from ``fdt.fapu(S_id)`` when ``fdt`` provides it (the table the FDT basis was scaled
@@ -214,7 +214,7 @@ def calibrate(track, model, fdt=None, method="rest", min_confidence: float = 0.3
     fapu0 = neutral_fapu0(model, S_id, fdt)
     bad = [k for k, v in fapu0.items() if not (np.isfinite(v) and v > 0)]
     if bad:
-        raise CalibrationError(f"{name}: FAPU {bad} not positive on the neutral shape ({fapu0})")
+        raise NeutralError(f"{name}: FAPU {bad} not positive on the neutral shape ({fapu0})")
     return Neutral(frames=rows, method=how, expression=e_n, quaternion=q_n, shape=S_id,
                    fapu0={k: float(v) for k, v in fapu0.items()})
 
