@@ -115,10 +115,10 @@ def test_remeshed_heldout_head_in_cm_y_up(mf, cm_case):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="with the gradient-domain transfer 21 keys still turn over a few more small triangles than "
-                          "the FDT itself (257 in all, was 471 in 46 keys with point sampling): jawOpen and mouthClose "
-                          "on the inner lips, the left upper lid, where the registered surface slides 0.5-1 mm "
-                          "against the true correspondence (issue 13 item 1, open)", strict=False)
+@pytest.mark.xfail(reason="some keys still turn over a few more small triangles than the FDT itself: mouthClose and "
+                          "the lower-lip raisers on the inner lips, the left upper lid and eyeLookDownLeft's lower lid, "
+                          "where the registered surface slides against the true correspondence (issue 13 item 1, "
+                          "open)", strict=False)
 def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     from facecore.transfer.geometry import flipped_triangles
 

@@ -7,7 +7,8 @@ For each target vertex p (brought into the model frame, mm, by the registration'
   normal-compatible (``NORMAL_MM``);
 * the field there = the barycentric mix of the model's per-vertex field, each vertex's vector first turned by
   the local rotation from the mean head to the registered shape at that vertex
-  (:func:`facecore.transfer.geometry.local_rotations`), so the motion follows the target's own surface;
+  (:func:`facecore.transfer.geometry.local_rotations`, averaged over about a centimetre: ``ROTATION_SMOOTH``),
+  so the motion follows the target's own surface;
 * FAP fields are also scaled by the ratio of the FAP's FAPU on the registered shape to the mean's (the FDT is in
   FAP units of the mean head, ``facecore.fdt.Fdt.scaled_basis``); ARKit units are not (1.0 = the full target);
 * then mapped to the target frame by the registration's similarity (rotation R, scale s: mm -> target unit);
@@ -38,6 +39,10 @@ NORMAL_MM = 6.0  # weight of a normal mismatch against distance when matching a 
 SCREEN = 0.05  # per-vertex pull to the sampled field against the unit weight of each edge's gradient condition
 CG_STEPS = 8  # conjugate-gradient steps of the gradient-domain solve (FieldTransfer)
 CG_BATCH = 16  # keys solved together
+# averaging steps of the local rotations over the model's edges: rotations that change from one vertex to the
+# next (the registration's small wrinkles) turn a large motion (the lower lip under jawOpen) by different angles
+# at neighbouring vertices and shear small target triangles over
+ROTATION_SMOOTH = 20
 
 
 def _smoothstep(x, lo, hi):
@@ -95,7 +100,8 @@ class FieldTransfer:
         self.tris = np.asarray(model.triangles, np.int64)
         self.reg = reg
         self.corr = corr
-        self.rot = local_rotations(np.asarray(model.mean, float), reg.shape, self.tris)  # (V,3,3)
+        self.rot = local_rotations(np.asarray(model.mean, float), reg.shape, self.tris,
+                                   smooth=ROTATION_SMOOTH)  # (V,3,3)
         self._vid = self.tris[corr.tri]  # (n,3)
         self.solve = None
         if target_tris is not None:

@@ -160,10 +160,12 @@ def vertex_normals(V: np.ndarray, tris: np.ndarray) -> np.ndarray:
 
 
 def local_rotations(V0: np.ndarray, V1: np.ndarray, tris: np.ndarray, rings: int = 2,
-                    normal_weight: float = 1.0) -> np.ndarray:
+                    normal_weight: float = 1.0, smooth: int = 0) -> np.ndarray:
     """(V,3,3) per-vertex rotations taking the neighbourhood of each vertex on shape ``V0`` to the same
     neighbourhood on ``V1`` (Kabsch on the edge vectors to the ``rings``-ring neighbours, normalised to unit
-    length so every edge counts alike, plus the vertex normal with ``normal_weight``)."""
+    length so every edge counts alike, plus the vertex normal with ``normal_weight``). ``smooth``: the per-vertex
+    covariances are first averaged that many times over the mesh's edges (step 0.5), so the rotation follows
+    the shape at the scale of a feature rather than of a triangle."""
     V0 = np.asarray(V0, float)
     V1 = np.asarray(V1, float)
     N = vertex_neighbours(tris, len(V0), rings).tocoo()
@@ -175,6 +177,13 @@ def local_rotations(V0: np.ndarray, V1: np.ndarray, tris: np.ndarray, rings: int
     H = np.zeros((len(V0), 3, 3))
     np.add.at(H, N.row, outer)
     H += normal_weight * np.einsum("ni,nj->nij", vertex_normals(V1, tris), vertex_normals(V0, tris))
+    if smooth > 0:
+        A = vertex_neighbours(tris, len(V0), 1)
+        deg = np.maximum(np.asarray(A.sum(1)).ravel(), 1.0)
+        Hf = H.reshape(len(V0), 9)
+        for _ in range(int(smooth)):
+            Hf = 0.5 * Hf + 0.5 * (A @ Hf) / deg[:, None]
+        H = Hf.reshape(-1, 3, 3)
     U, _, Vt = np.linalg.svd(H)
     D = np.ones((len(V0), 3))
     D[:, 2] = np.sign(np.linalg.det(U @ Vt))
