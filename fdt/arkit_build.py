@@ -12,10 +12,18 @@ whose skin motion is only a side effect of gaze (``eyeLook*``) or that have no s
 (``tongueOut``) are instead mapped by explicit rules from the eyeball-rotation FAPs 23-26 and FAP 45
 (mpeg4_facts §6.2), with V_full = the end of the FDT range (the table of ``facecore.fdt``).
 
+The model's other expression units (``mh:*``, which the tracker uses too): each gets a FAP signature solved the
+same way and an ARKit meaning, its displacement decomposed into the fitted keys' displacements by non-negative
+least squares on the FDT support. Those that the keys alone misread (cosine between the keys' reading of the
+unit's FAPs and its meaning below MISREAD_COS) go into the table as ``extra_units``, solved with the keys at run
+time with the added ridge of EXTRA_RIDGES that reads mixtures of all the model's units best (on a seed of its own).
+
 The script also evaluates the mapping on synthetic mixtures (4 random fitted keys at weights
 0.2..1, 0.1 mm noise, FAPs solved from the displacement, weights solved from the FAPs) and records
 the per-key RMS weight error in ``evaluation``; it compares with the alternative of fitting the ARKit
-shapes to the FAP-implied displacement on the FDT support, which is worse (recorded too).
+shapes to the FAP-implied displacement on the FDT support, which is worse (recorded too); and on mixtures of 4
+random units of the whole model (keys and ``mh:*`` units, truth = their ARKit meanings), with and without the extra
+units.
 Derived data of the CC0 MakeHuman model (see fdt/ATTRIBUTION.md).
 """
 
@@ -31,8 +39,18 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "arkit_map.json"
 PACKAGE_OUT = HERE.parent / "facecore" / "fap" / "data" / "arkit_map.json"
-SCRIPT_VERSION = 1
+SCRIPT_VERSION = 2
 RIDGE = 1e-3
+# expression units of the head model that are no ARKit key (MakeHuman's "mh:*"): the tracker's weights go into
+# them, so their FAP patterns get signatures too, read as ARKit weights through their displacement decomposition
+EXTRA_PREFIX = "mh:"
+# their added ridge at run time (relative, facecore.fap.arkit): of these, the one whose map reads synthetic mixtures
+# of all the model's units best (``unit_mixture_error`` on SELECT_SEED, not the seed the table reports)
+EXTRA_RIDGES = (0.0, 0.01, 0.03, 0.1, 0.3)
+SELECT_SEED = 1
+# an extra unit gets its own signature only when the ARKit keys alone misread it: cosine between their reading of
+# it and its meaning (unit at 0.5) below this; each added unknown makes the solve less determined
+MISREAD_COS = 0.7
 SIGNATURE_WEIGHT = 0.05  # ARKit weight at which a key's FAP signature is solved
 # eyeBlink* = 1 where the lids touch: close_t_*_eyelid + close_b_*_eyelid = IRISD0 = 1024 FAP units (the neutral
 # lid gap, mpeg4_facts §1.2), not where the model's blink shape ends (its upper lid travels further)
@@ -51,7 +69,9 @@ RULES = [
 ]
 
 
-def build() -> dict:
+def build(extra_prefix: str = EXTRA_PREFIX, extra_ridge: float | None = None,
+          misread_cos: float = MISREAD_COS) -> dict:
+    """The table (see the module docstring); ``extra_ridge`` None = chosen from EXTRA_RIDGES."""
     from facecore import fdt as fdtmod
     from facecore import model as hm
     from facecore.fap import arkit
@@ -81,6 +101,12 @@ def build() -> dict:
             a = a * (LIDS_CLOSED / (a[up] + a[low]))
         signatures[name] = [round(float(x), 3) for x in a]
         residual[name] = round(float(np.linalg.norm(C @ a - d) / max(np.linalg.norm(d), 1e-12)), 4)
+    blink_scale = {}  # ARKit weight per model-shape weight (eyeBlink*: weight 1 = lids touching)
+    for name in LIDS_TOUCH:
+        a = solver.solve(SIGNATURE_WEIGHT * E[name], warm=False) / SIGNATURE_WEIGHT
+        up, low = (ids.index(k) for k in LIDS_TOUCH[name])
+        blink_scale[name] = float((a[up] + a[low]) / LIDS_CLOSED)
+    extras = extra_units(m, C, solver, E, [k for k in arkit.NAMES if k in signatures], blink_scale, extra_prefix)
     exclusive = antagonists(signatures, span)
     rules = {}
     for key, fap, sign in RULES:
@@ -98,14 +124,76 @@ def build() -> dict:
         "fap_span": [float(s) for s in span],
         "fap_range": [[float(a), float(b)] for a, b in zip(lo, hi)],
         "ridge": RIDGE,
+        "extra_ridge": extra_ridge or 0.0,
         "signatures": signatures,
         "signature_residual": residual,
         "rules": rules,
         "exclusive": exclusive,
         "left_right": "ARKit Left = the face's anatomical left = MPEG-4 left (verify with a wink test)",
     }
+    misread = misreadings(doc, m, ids, solver, extras)
+    doc["extra_units"] = {k: u for k, u in extras.items() if misread[k] < misread_cos}
+    doc["extra_unit_reading_cos"] = misread
+    if extra_ridge is None:
+        score = {r: unit_mixture_error({**doc, "extra_ridge": r}, m, solver, E, extras, seed=SELECT_SEED)
+                 for r in EXTRA_RIDGES}
+        doc["extra_ridge"] = min(EXTRA_RIDGES, key=lambda r: (score[r], r))
     doc["evaluation"] = evaluate(doc, C, lo, hi, E, solver)
+    doc["evaluation"].update(unit_mixture_evaluation(doc, m, solver, E, extras))
     return doc
+
+
+def misreadings(doc, m, ids, solver, extras) -> dict:
+    """Per extra unit: the cosine between the fitted keys' weights the ARKit keys alone (``doc`` without extra
+    units) read from it (unit at 0.5 -> FAPs -> weights) and its meaning (``arkit`` of ``extras``, at 0.5)."""
+    from facecore.fap import arkit
+    from facecore.fap.clip import N_FAPS
+
+    mapper = arkit.ArkitMapper({k: v for k, v in doc.items() if k != "extra_units"})
+    cols = [k - 1 for k in ids]
+    out = {}
+    for name, u in extras.items():
+        d = np.asarray(m.exp_basis[m.exp_index(name)], dtype=np.float64).reshape(-1)
+        vals = np.zeros((1, N_FAPS))
+        vals[0, cols] = 0.5 * solver.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
+        mask = np.zeros((1, N_FAPS), bool)
+        mask[0, cols] = True
+        got = dict(zip(arkit.NAMES, mapper.weights(vals, mask)[0]))
+        a = np.array([got[k] for k in mapper.fitted])
+        b = np.array([min(1.0, 0.5 * u["arkit"].get(k, 0.0)) for k in mapper.fitted])
+        out[name] = round(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)), 3)
+    return out
+
+
+def extra_units(m, C, solver, E, keys, blink_scale, prefix: str = EXTRA_PREFIX) -> dict:
+    """FAP signature and ARKit meaning of each expression unit of the model whose name starts with ``prefix``.
+
+    Meaning: the unit's displacement (weight 1, mm, mean head) decomposed into the displacements of the fitted
+    ARKit ``keys`` by non-negative least squares on the FDT support (the face the FAPs move); solved at
+    SIGNATURE_WEIGHT and scaled back like the signatures, eyeBlink* converted to lid-touching weights. The
+    signature is solved as the ARKit keys' are."""
+    from facecore.fap.solver import BoxLSQ
+
+    support = np.abs(C).reshape(-1, 3, C.shape[1]).max(axis=(1, 2)) > 1e-3 * np.abs(C).max()
+    Emat = np.stack([E[k] for k in keys], axis=1)
+    dec = BoxLSQ(Emat, np.zeros(len(keys)), np.ones(len(keys)), ridge=RIDGE, vertex_weights=support.astype(float))
+    out = {}
+    for name in m.exp_names:
+        if not prefix or not name.startswith(prefix):
+            continue
+        d = np.asarray(m.exp_basis[m.exp_index(name)], dtype=np.float64).reshape(-1)
+        c = dec.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
+        meaning = {k: round(float(x * blink_scale.get(k, 1.0)), 3) for k, x in zip(keys, c)
+                   if round(float(x * blink_scale.get(k, 1.0)), 3) > 0}
+        dw = d * np.repeat(support, 3)
+        a = solver.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
+        out[name] = {
+            "signature": [round(float(x), 3) for x in a],
+            "arkit": meaning,
+            "decomposition_residual": round(float(np.linalg.norm((Emat @ c) * np.repeat(support, 3) - dw)
+                                                  / max(np.linalg.norm(dw), 1e-12)), 4),
+        }
+    return out
 
 
 def antagonists(signatures: dict, span) -> list:
@@ -156,6 +244,62 @@ def evaluate(doc, C, lo, hi, E, solver, trials: int = 200, seed: int = 0) -> dic
     }
 
 
+def _read(mapper, solver, d, rng, cols) -> np.ndarray:
+    """The fitted keys' weights the map reads from displacement ``d`` (mm) plus 0.1 mm noise."""
+    from facecore.fap import arkit
+    from facecore.fap.clip import N_FAPS
+
+    a = solver.solve(d + rng.normal(0, 0.1, len(d)), warm=False)
+    vals = np.zeros((1, N_FAPS))
+    vals[0, cols] = a
+    mask = np.zeros((1, N_FAPS), bool)
+    mask[0, cols] = True
+    got = mapper.weights(vals, mask)[0]
+    return np.array([got[arkit.NAMES.index(k)] for k in mapper.fitted])
+
+
+def unit_mixture_error(doc, m, solver, E, extras, trials: int = 200, seed: int = 0) -> float:
+    """RMS weight error of the map ``doc`` on mixtures of 4 random expression units of the model, drawn from the
+    fitted keys and all ``extras`` (whether they have a signature in ``doc`` or not), weights U(0.2, 1), 0.1 mm
+    noise. The truth: a key's own weight, an extra unit's ``arkit`` decomposition times its weight, clipped to 1:
+    the tracker fits faces with all these units."""
+    from facecore.fap import arkit
+
+    mapper = arkit.ArkitMapper(doc)
+    keys = mapper.fitted
+    pool = keys + list(extras)
+    rng = np.random.default_rng(seed)
+    cols = [k - 1 for k in doc["fap_ids"]]
+    err = []
+    for _ in range(trials):
+        truth = np.zeros(len(keys))
+        d = np.zeros(len(next(iter(E.values()))))
+        for p, w in zip(rng.choice(len(pool), size=4, replace=False), rng.uniform(0.2, 1.0, 4)):
+            u = pool[p]
+            if u in keys:
+                d += w * E[u]
+                truth[keys.index(u)] += w
+            else:
+                d += w * np.asarray(m.exp_basis[m.exp_index(u)], dtype=np.float64).reshape(-1)
+                for k, x in extras[u]["arkit"].items():
+                    truth[keys.index(k)] += w * x
+        err.append(_read(mapper, solver, d, rng, cols) - np.minimum(truth, 1.0))
+    return round(float(np.sqrt(np.mean(np.array(err) ** 2))), 4)
+
+
+def unit_mixture_evaluation(doc, m, solver, E, extras, trials: int = 200, seed: int = 0) -> dict:
+    """:func:`unit_mixture_error` of the table and of the same table without its extra units."""
+    plain = {k: v for k, v in doc.items() if k != "extra_units"}
+    return {
+        "model_units_protocol": (f"{trials} mixtures of 4 random units of the model (fitted keys and every "
+                                 f"'{EXTRA_PREFIX}' unit, truth = its ARKit decomposition), weights U(0.2, 1), "
+                                 f"0.1 mm noise, seed {seed}"),
+        "model_units_rms_weight_error": unit_mixture_error(doc, m, solver, E, extras, trials, seed),
+        "model_units_rms_weight_error_without_extra_units": unit_mixture_error(plain, m, solver, E, extras,
+                                                                               trials, seed),
+    }
+
+
 def render(doc: dict) -> str:
     return json.dumps(doc, indent=1, sort_keys=False) + "\n"
 
@@ -175,8 +319,11 @@ def main(argv=None) -> int:
         p.write_text(text)
         print(f"arkit_build: wrote {p}")
     doc = json.loads(text)
-    print(f"arkit_build: RMS weight error {doc['evaluation']['rms_weight_error']} "
-          f"(alternative {doc['evaluation']['rms_weight_error_alternative_displacement_fit']})")
+    ev = doc["evaluation"]
+    print(f"arkit_build: {len(doc['extra_units'])} extra units, extra ridge {doc['extra_ridge']}; RMS weight error "
+          f"{ev['rms_weight_error']} (alternative {ev['rms_weight_error_alternative_displacement_fit']}); on "
+          f"mixtures of the model's units {ev['model_units_rms_weight_error']} (without extra units "
+          f"{ev['model_units_rms_weight_error_without_extra_units']})")
     return 0
 
 

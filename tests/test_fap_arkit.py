@@ -122,6 +122,49 @@ def test_table_matches_the_current_model_and_fdt():
         diff = np.abs(np.asarray(fresh["signatures"][key]) - np.asarray(sig)).max()
         assert diff <= 2.0, f"{key}: signature changed by {diff:.1f} FAP units; run python -m fdt.arkit_build"
     assert fresh["rules"] == doc["rules"]
+    assert list(fresh["extra_units"]) == list(doc["extra_units"]), "run python -m fdt.arkit_build"
+    for unit, u in doc["extra_units"].items():
+        diff = np.abs(np.asarray(fresh["extra_units"][unit]["signature"]) - np.asarray(u["signature"])).max()
+        assert diff <= 2.0, f"{unit}: signature changed by {diff:.1f} FAP units; run python -m fdt.arkit_build"
+    assert fresh["extra_ridge"] == doc["extra_ridge"]
+
+
+def test_extra_units_read_mixtures_of_the_models_units_better():
+    """The tracker fits faces with the model's mh:* units too: on synthetic mixtures of all its units (truth = their
+    ARKit meanings) the table with extra units has the smaller weight error, and on mixtures of keys only it stays
+    well below the displacement-fit alternative."""
+    ev = arkit.load_map()["evaluation"]
+    assert ev["model_units_rms_weight_error"] < ev["model_units_rms_weight_error_without_extra_units"]
+    assert ev["rms_weight_error"] < 0.7 * ev["rms_weight_error_alternative_displacement_fit"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("unit,keys", [("mh:mouth-corner-puller", ("mouthSmileLeft", "mouthSmileRight")),
+                                       ("mh:mouth-pursing", ("mouthPucker",)),
+                                       ("mh:mouth-depression", ("mouthFrownLeft", "mouthFrownRight"))])
+def test_model_units_read_as_what_they_do(unit, keys):
+    """A MakeHuman unit alone at 0.6 on the real model -> FAPs (FDT least squares) -> ARKit weights reads as the
+    keys its motion is made of (the zygomatic corner puller as a smile, not mouthPress; pursing as a pucker, not
+    cheekPuff; the depressor as a frown, not noseSneer), left and right alike."""
+    fdt = pytest.importorskip("facecore.fdt", reason="facecore.fdt (the FAP table) is not in this build")
+    from facecore import model as hm
+    from facecore.fap.solver import BoxLSQ
+
+    m, f = hm.load("full"), fdt.load()
+    n = len(f.fap_ids)
+    s = BoxLSQ(np.asarray(f.basis, float).reshape(n, -1).T, f.ranges[:, 0], f.ranges[:, 1])
+    a = s.solve(0.6 * np.asarray(m.exp_basis[m.exp_index(unit)], float), warm=False)
+    vals = np.zeros((1, N_FAPS))
+    cols = [int(i) - 1 for i in f.fap_ids]
+    vals[0, cols] = a
+    mask = np.zeros((1, N_FAPS), bool)
+    mask[0, cols] = True
+    w = dict(zip(arkit.NAMES, arkit.ArkitMapper().weights(vals, mask)[0]))
+    top = sorted(w, key=w.get, reverse=True)[:len(keys)]
+    assert set(top) == set(keys), sorted(w.items(), key=lambda kv: -kv[1])[:5]
+    assert w[keys[0]] > 0.15
+    if len(keys) == 2:
+        assert abs(w[keys[0]] - w[keys[1]]) < 0.05
 
 
 def test_antagonist_keys_do_not_co_activate():

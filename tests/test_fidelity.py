@@ -81,11 +81,11 @@ TARGETS = ("pose_offset", "pose_after", "r_pitch", "r_jawOpen", "r_eyeBlinkLeft"
 _POSE = "head pitch bias: facecore's frame is ~10 deg pitched against MediaPipe's (issue 12 item 2)"
 _BLINK = ("blinks do not follow the eyelids: the landmark cascade closes the lids only part way and the fitted "
           "lids follow the cascade only in part (issue 12 item 3)")
-_SMILE = ("mouthSmile stays near 0: the tracker puts a smile into MakeHuman units (mh:mouth-corner-puller, "
-          "mh:mouth-part-later) whose FAPs the ARKit map reads as mouthPress/mouthUpperUp (issue 12 item 3)")
-_IDLE = ("channels idle on MediaPipe are not near 0 in facecore: MakeHuman units the fit uses map onto them "
-         "(mh:mouth-compression -> noseSneer + browInnerUp, mh:mouth-pursing -> cheekPuff), and the default "
-         "neutral comes from frames fitted while the identity is still being refined (item 3)")
+_SMILE = ("cap13: the tracked smile goes into units that part the lips (mh:mouth-part-later, mouthUpperUp, "
+          "mouthLowerDown) more than into the corners, so the FAPs and the ARKit map read lips apart, not a smile "
+          "(item 3)")
+_IDLE = ("cap13: mouthRight is not near 0: the tracker's mouthRight and jawLeft units swing widely on this clip "
+         "(item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 _PITCHR = "pitch r below 0.9 (item 2)"
@@ -96,7 +96,6 @@ KNOWN_FAILING = {
     ("cap13", "r_pitch"): _PITCHR, ("carphone", "r_pitch"): _PITCHR,
     **{(c, m): _BLINK for c in fidelity.CLIPS for m in ("r_eyeBlinkLeft", "r_eyeBlinkRight")
        if (c, m) != ("carphone", "r_eyeBlinkLeft")},
-    ("cap12", "r_mouthSmileRight"): _SMILE,
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     ("cap13", "idle"): _IDLE,
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},

@@ -28,6 +28,14 @@ On synthetic mixtures of 4 random keys at random strengths this recovers the wei
 fitting the ARKit shapes to the FAP-implied displacement on the FDT support instead (the build records
 both errors in the table's ``evaluation``; the worst keys are mouthLowerDown* and noseSneer*, whose FAP
 signatures overlap others').
+The head model has other expression units than the 52 keys (MakeHuman's ``mh:*``), and the tracker fits faces
+with all of them; the keys alone read some of their FAP patterns as unrelated keys (``mh:mouth-corner-puller``, the
+zygomatic smile, as mouthPress). So the table also holds ``extra_units``: for each such unit that the keys misread,
+its FAP signature (solved like a key's) and its ARKit meaning ``M_u`` (its displacement decomposed into the fitted
+keys' displacements by non-negative least squares on the face the FAPs move). They are solved together with
+the keys, with an added ridge ``extra_ridge`` (so that a FAP pattern a key explains is read by the key), and each
+contributes ``w_u M_u`` to the keys' weights. ``fdt/arkit_build.py`` picks which units and the ridge; its
+``evaluation`` records the errors on mixtures of keys only and on mixtures of all the model's units.
 Antagonist keys, whose FAP signatures point nearly opposite ways (``exclusive`` in the table: eyeBlink/eyeWide, mouthSmile/mouthFrown, ...), are never both
 active in a frame: jointly they could fit FAP noise that neither explains (a lower lid a little down read as a
 blink and an eyeWide at full weight); of a pair that comes out both non-zero the one the pair's net FAP motion
@@ -256,10 +264,24 @@ class ArkitMapper:
         rng = np.asarray(self.doc.get("fap_range", [[-np.inf, np.inf]] * len(self.fap_ids)), dtype=np.float64)
         self.lo, self.hi = rng[:, 0], rng[:, 1]
         self.fitted = [n for n in NAMES if n in self.doc["signatures"]]
-        self.A = np.array([self.doc["signatures"][n] for n in self.fitted], dtype=np.float64)  # (k, n)
+        # the solved units: the fitted ARKit keys, then the model's other expression units (``extra_units``), each
+        # read as ARKit weights through its decomposition into the keys (row of ``M``; the identity for a key)
+        extra = self.doc.get("extra_units", {})
+        self.units = self.fitted + list(extra)
+        self.A = np.array([self.doc["signatures"][n] for n in self.fitted]
+                          + [extra[n]["signature"] for n in extra], dtype=np.float64)  # (units, n)
+        pos_f = {n: j for j, n in enumerate(self.fitted)}
+        self.M = np.zeros((len(self.units), len(self.fitted)))
+        self.M[:len(self.fitted)] = np.eye(len(self.fitted))
+        for i, n in enumerate(extra, start=len(self.fitted)):
+            for key, x in extra[n]["arkit"].items():
+                self.M[i, pos_f[key]] = float(x)
         self.ridge = float(self.doc.get("ridge", 1e-3))
+        # added ridge of the extra units (relative, as ``ridge``): a FAP pattern an ARKit key explains is read by it
+        self.extra_ridge = float(self.doc.get("extra_ridge", 0.0))
+        self.is_extra = np.arange(len(self.units)) >= len(self.fitted)
         self.rules = self.doc.get("rules", {})
-        pos = {n: j for j, n in enumerate(self.fitted)}
+        pos = {n: j for j, n in enumerate(self.units)}
         self.exclusive = [(pos[a], pos[b]) for a, b in self.doc.get("exclusive", ()) if a in pos and b in pos]
         self._BoxLSQ = BoxLSQ
         self._solvers: dict = {}
@@ -268,9 +290,11 @@ class ArkitMapper:
         key = present.tobytes()
         if key not in self._solvers:
             M = (self.A / self.span)[:, present].T  # (n_present, k)
-            use = np.abs(M).max(axis=0) > 1e-9 if M.size else np.zeros(len(self.fitted), bool)
+            use = np.abs(M).max(axis=0) > 1e-9 if M.size else np.zeros(len(self.units), bool)
             s = self._BoxLSQ(M[:, use], np.zeros(int(use.sum())), np.ones(int(use.sum())), ridge=self.ridge) \
                 if use.any() else None
+            if s is not None and self.extra_ridge:
+                s.G = s.G + np.diag(self.extra_ridge * s.diag0 * self.is_extra[use])
             self._solvers[key] = (s, use)
         return self._solvers[key]
 
@@ -291,40 +315,45 @@ class ArkitMapper:
         for f in range(F):
             vf = v[f, cols]
             valid = present_all[f, cols] & np.isfinite(vf)
-            # a FAP at a (non-zero) range end is censored: the face moved at least that far. It is left out, and
-            # put back at its bound when the weights solved without it fall short of that bound.
-            with np.errstate(invalid="ignore"):
-                up = valid & (vf >= self.hi) & (self.hi != 0)
-                down = valid & (vf <= self.lo) & (self.lo != 0)
-            present = valid & ~up & ~down
-            for _ in range(2):
-                s, use = self._solver(present)
-                w = np.zeros(0)
-                if s is not None:
-                    b = s.CtW @ (vf[present] / self.span[present])
-                    w = self._exclusive(s, use, b, s.solve_rhs(b))
-                pred = w @ self.A[use] if len(w) else np.zeros(len(cols))
-                short = ((up & (pred < self.hi)) | (down & (pred > self.lo))) & ~present
-                if not short.any():
-                    break
-                present = present | short
-            if s is not None:
-                out[f, fitted_idx[use]] = w
+            w, use = self._units(np.where(valid, vf, 0.0), valid)
+            if len(w):
+                out[f, fitted_idx] = np.clip(w @ self.M[use], 0.0, 1.0)
         for name, rule in self.rules.items():
             k = int(rule["fap"]) - 1
             ok = mask[:, k] & np.isfinite(values[:, k])
             out[ok, idx[name]] = np.clip(float(rule["sign"]) * values[ok, k] / float(rule["full"]), 0.0, 1.0)
         return out
 
+    def _units(self, vf: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One frame's unit weights ``w`` and the mask ``use`` of the units they belong to (``units`` order), for
+        its FAPs ``vf`` (``fap_ids`` order, FAP units; ``valid`` marks the FAPs present)."""
+        # a FAP at a (non-zero) range end is censored: the face moved at least that far. It is left out, and
+        # put back at its bound when the weights solved without it fall short of that bound.
+        up = valid & (vf >= self.hi) & (self.hi != 0)
+        down = valid & (vf <= self.lo) & (self.lo != 0)
+        present = valid & ~up & ~down
+        for _ in range(2):
+            s, use = self._solver(present)
+            w = np.zeros(0)
+            if s is not None:
+                b = s.CtW @ (vf[present] / self.span[present])
+                w = self._exclusive(s, use, b, s.solve_rhs(b))
+            pred = w @ self.A[use] if len(w) else np.zeros(len(vf))
+            short = ((up & (pred < self.hi)) | (down & (pred > self.lo))) & ~present
+            if not short.any():
+                break
+            present = present | short
+        return w, use
+
     def _exclusive(self, s, use, b, w):
         """Antagonist keys (``exclusive`` pairs) never both active: of a pair that came out both non-zero, the
         key the pair's net FAP motion projects less onto is held at 0 and the frame re-solved (until no pair is
-        both active). ``s``/``b``: the frame's solver and right-hand side, ``use``: its keys."""
+        both active). ``s``/``b``: the frame's solver and right-hand side, ``use``: its units."""
         if not self.exclusive:
             return w
         from facecore.fap.solver import solve_box_qp
 
-        col = np.full(len(self.fitted), -1)
+        col = np.full(len(self.units), -1)
         col[use] = np.arange(int(use.sum()))
         hi = np.ones(len(w))
         for _ in range(len(self.exclusive)):
