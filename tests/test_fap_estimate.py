@@ -169,6 +169,34 @@ def test_rest_neutral_waits_for_the_tracker_and_finds_the_resting_face(tables):
     assert neutral.settled_row(track) == 52
 
 
+def test_rest_neutral_is_closest_to_the_resting_face_as_the_faps_read_it(tables):
+    """Ground truth: every unit rests at 0.1. In 40 % of the frames a unit that moves much skin per FAP range (unit5)
+    is perfectly still while one that moves little skin but much of its FAPs' ranges (unit3) is off its rest; in the
+    other 60 % unit5 jitters and unit3 rests. In mm^2 of displacement the still frames look closest to the resting
+    face (their neutral would hold unit3 off, so that it reads as an expression in most frames); as the FAPs read the
+    face, the jittering frames are, and the neutral finds the rest of both units."""
+    fdt, model = tables
+    K = len(model.exp_names)
+    mm, fap = neutral.expression_gram(model.exp_basis, K), neutral.fap_gram(model, fdt, K)
+    big, small = model.exp_names.index("unit5"), model.exp_names.index("unit3")
+    assert mm[big, big] / fap[big, big] > 20 * mm[small, small] / fap[small, small]  # the premise of the test
+    F, rest, jitter, off = 200, 0.1, 0.02, 0.08
+    e = np.full((F, K), rest)
+    still = np.arange(F) % 5 < 2
+    e[still, small] += off
+    e[~still, big] += jitter * np.where(np.arange(int((~still).sum())) % 2 == 0, 1.0, -1.0)
+    status = np.zeros(F, np.int8)
+    status[0] = STATUS_CODES["reinit"]
+    track = make_track(model, e, np.zeros((F, 3)), status=status)
+    track.meta = {"settings": {"config": {"id_frames": 1, "offset_frames": 0, "landmark_offsets": False}}}
+    n = neutral.measure_neutral(track, model, fdt)
+    assert not still[n.frames].any()
+    assert abs(n.expression[small] - rest) < 0.01 and abs(n.expression[big] - rest) <= jitter + 1e-6
+    usable = track.usable(0.35)
+    by_mm = neutral._rest_frames(track, usable, mm)  # the displacement metric picks the still frames
+    assert still[by_mm].all() and abs(e[by_mm, small].mean() - (rest + off)) < 0.01
+
+
 def test_rest_neutral_on_a_clip_too_short_to_settle(tables):
     fdt, model = tables
     track, rest = _settling_track(model, F=60)

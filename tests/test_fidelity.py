@@ -84,8 +84,6 @@ _BLINK = ("blinks do not follow the eyelids: the landmark cascade closes the lid
 _SMILE = ("cap13: the tracked smile goes into units that part the lips (mh:mouth-part-later, mouthUpperUp, "
           "mouthLowerDown) more than into the corners, so the FAPs and the ARKit map read lips apart, not a smile "
           "(item 3)")
-_IDLE = ("cap13: mouthRight is not near 0: the tracker's mouthRight and jawLeft units swing widely on this clip "
-         "(item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 _PITCHR = "pitch r below 0.9 (item 2)"
@@ -97,7 +95,6 @@ KNOWN_FAILING = {
     **{(c, m): _BLINK for c in fidelity.CLIPS for m in ("r_eyeBlinkLeft", "r_eyeBlinkRight")
        if (c, m) != ("carphone", "r_eyeBlinkLeft")},
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
-    ("cap13", "idle"): _IDLE,
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
     ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("carphone", "slope_eyeBlinkLeft"): _BLINK,
     ("cap12", "slope_eyeBlinkRight"): _BLINK,

@@ -11,11 +11,16 @@ taken from the video:
   landmark offsets it holds for the rest of the clip (:func:`settled_row`; the first frames of a track are fitted
   while the identity is still being refined, so their expression coefficients absorb identity error). Among the
   usable settled frames, the :data:`REST_FRACTION` (at least :data:`N_NEUTRAL`) closest to the resting face
-  ``e_med`` in ``||E (e_t - e_med)||^2`` (mm^2) are averaged, ``e_med`` being each expression unit's median over
-  the settled frames (the resting face, assuming every unit is active less than half of the time; expressions
-  come in bursts). Averaging frames, not taking each unit's median, keeps a combination of units the face
-  actually showed: the units of the basis overlap, so per-unit statistics mix frames. A clip with fewer than
-  :data:`N_NEUTRAL` usable settled frames uses all its usable frames.
+  ``e_med`` are averaged, ``e_med`` being each expression unit's median over the settled frames (the resting face,
+  assuming every unit is active less than half of the time; expressions come in bursts). "Closest" is measured as
+  the FAPs read the face (:func:`fap_gram`): ``||D L (e_t - e_med)||^2`` with ``L`` the units' FAPs and ``D`` = 1 /
+  each FAP's range width, so that every FAP counts by its share of its range, as in the FAP -> ARKit map. In mm^2 of
+  displacement (``||E (e_t - e_med)||^2``) the units that move much skin (jaw, mouth opening) decide alone which
+  frames are chosen, and the small motions (nose, cheeks, lip corners, brows) come out wherever those frames have
+  them, off their resting values: read against such a neutral they show as expressions through most of the clip.
+  Averaging frames, not taking each unit's median, keeps a combination of units the face actually showed: the
+  units of the basis overlap, so per-unit statistics mix frames. A clip with fewer than :data:`N_NEUTRAL` usable
+  settled frames uses all its usable frames.
 * ``"first"`` (the thesis protocol: the performer starts neutral): the first
   :data:`N_NEUTRAL` usable frames whose confidence is at least :data:`WELL_TRACKED` (falling back to
   the first usable frames if fewer reach it).
@@ -98,6 +103,24 @@ def expression_gram(exp_basis: np.ndarray, k: int) -> np.ndarray:
     return E @ E.T
 
 
+def fap_gram(model, fdt, k: int) -> np.ndarray:
+    """K x K Gram matrix of the first ``k`` expression units as the FAPs read them, in (range fraction)^2 per unit
+    weight^2: each unit's displacement (mm, mean head) solved for the FDT's low-level FAPs by least squares without
+    bounds (with :mod:`facecore.fap.solver`'s relative ridge), each FAP divided by its range width."""
+    from facecore.fap.solver import DEFAULT_RIDGE, BoxLSQ
+
+    basis = np.asarray(fdt.basis, dtype=np.float64)
+    ids = [int(x) for x in fdt.fap_ids]
+    ranges = np.asarray(fdt.ranges, dtype=np.float64)
+    keep = [j for j, num in enumerate(ids) if num >= 3 and num not in table.HEAD_ROTATION
+            and np.abs(basis[j]).max() > 0 and ranges[j, 1] > ranges[j, 0]]
+    C = basis[keep].reshape(len(keep), -1).T
+    solver = BoxLSQ(C, ranges[keep, 0], ranges[keep, 1], ridge=DEFAULT_RIDGE)
+    L = np.linalg.solve(solver.G, solver.project(np.asarray(model.exp_basis[:k], dtype=np.float64)))  # (n, k)
+    DL = L / (ranges[keep, 1] - ranges[keep, 0])[:, None]
+    return DL.T @ DL
+
+
 def settled_row(track) -> int:
     """Row index from which the tracker's identity and landmark offsets were held fixed.
 
@@ -126,7 +149,8 @@ def settled_row(track) -> int:
 
 
 def _rest_frames(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
-    """Rows of the "rest" neutral (see the module docstring); ``gram`` (K, K) in mm^2 per unit weight^2."""
+    """Rows of the "rest" neutral (see the module docstring); ``gram`` (K, K): the metric of the expression
+    coefficients (:func:`fap_gram`)."""
     settled = usable & (np.arange(len(usable)) >= settled_row(track))
     if settled.sum() < N_NEUTRAL:  # too short a clip to wait for the tracker: all usable frames
         settled = usable
@@ -134,7 +158,7 @@ def _rest_frames(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
     K = gram.shape[0]
     e = np.asarray(track.expression, dtype=np.float64)[rows, :K]
     d = e - np.median(e, axis=0)
-    energy = np.einsum("fi,ij,fj->f", d, gram, d)  # ||E (e_t - e_med)||^2 per frame, mm^2
+    energy = np.einsum("fi,ij,fj->f", d, gram, d)  # squared distance to the resting face per frame
     n = max(N_NEUTRAL, int(np.ceil(REST_FRACTION * len(rows))))
     return np.sort(rows[np.argsort(energy, kind="stable")[:n]])
 
@@ -142,7 +166,8 @@ def _rest_frames(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
 def choose_neutral_frames(track, method="rest", gram: np.ndarray | None = None,
                           min_confidence: float = 0.35, name: str = "<track>") -> tuple[np.ndarray, str]:
     """Row indices of the neutral frames and the method's name. ``method``: "rest", "first", "auto" or a
-    ``(start, end)`` frame range. ``gram`` (K, K) is needed for "rest" and "auto"."""
+    ``(start, end)`` frame range. ``gram`` (K, K) is needed for "rest" (:func:`fap_gram`) and "auto"
+    (:func:`expression_gram`)."""
     usable = track.usable(min_confidence) & np.isfinite(track.expression).all(axis=1)
     if not usable.any():
         raise NeutralError(f"{name}: no usable frame (all lost or below confidence {min_confidence})")
@@ -205,7 +230,16 @@ def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float
     with), else from the model's feature points (``facecore.fdt.fapu``).
     """
     K = min(track.expression.shape[1], len(model.exp_basis))
-    gram = expression_gram(model.exp_basis, K) if method in ("rest", "auto") else None
+    gram = None
+    if method == "auto":
+        gram = expression_gram(model.exp_basis, K)
+    elif method == "rest":
+        if fdt is None:
+            from facecore import fdt as fdtmod
+
+            gram = fap_gram(model, fdtmod.load(), K)
+        else:
+            gram = fap_gram(model, fdt, K)
     rows, how = choose_neutral_frames(track, method, gram, min_confidence, name)
     e_n = np.nanmean(np.asarray(track.expression[rows], dtype=np.float64), axis=0)
     q_n = mean_quaternion(track.quaternion[rows])
