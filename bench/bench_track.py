@@ -239,9 +239,9 @@ def _rendered_truth():
     from facecore import video
 
     root = Path(__file__).resolve().parent.parent
-    if str(root) not in sys.path:  # fdt/ is a top-level package of the repository, not installed
+    if str(root) not in sys.path:  # groundtruth/ is a top-level package of the repository, not installed
         sys.path.insert(0, str(root))
-    from fdt.calibrate_clips import Clip, pnp_baseline, rotation_errors, track_clip
+    from groundtruth.rendered_clips import Clip, pnp_baseline, rotation_errors, track_clip
 
     demo = root / "facecore" / "data" / "demo"
     truth = json.loads((demo / "performer.json").read_text())

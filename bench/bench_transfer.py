@@ -1,6 +1,6 @@
 """Expression transfer onto a user's head (facecore.transfer, issue 13 item 1): speed on a 30k-vertex head.
 
-The head: the held-out identity 201 (``fdt.heldout``) subdivided until about 30,000 vertices (another topology),
+The head: the held-out identity 201 (``groundtruth.heldout``) subdivided until about 30,000 vertices (another topology),
 in cm; landmarks given (the JSON override path; the automatic path adds Blender renders, not timed here).
 
 Figures: the whole ``facecore.transfer.transfer`` (registration + correspondence + all keys; target < 30 s), its
@@ -20,7 +20,7 @@ def _head(n_target: int = 30000):
     import trimesh
 
     from facecore import model
-    from fdt.heldout import heldout_identity
+    from groundtruth.heldout import heldout_identity
 
     m = model.load()
     Vh = heldout_identity(201)

@@ -49,7 +49,7 @@ HELPER_GROUPS = {
     "eyelashes_r": ("helper-r-eyelashes-1", "helper-r-eyelashes-2"),
 }
 # Identity targets HELD OUT of the identity basis (issue 5): the rendered ground-truth performers of the tracker's
-# acceptance test are made of these only (``fdt.heldout``), so that test is not the model fitting itself. A fixed
+# acceptance test are made of these only (``groundtruth.heldout``), so that test is not the model fitting itself. A fixed
 # choice (not random), spread over the regions; a slider's decr/incr (or in/out, up/down) pair and both sides of a
 # left/right pair always together. 35 of the 287 local sliders that survive the normalisation (12 %) + 3 of the
 # 39 adult macros (one per ethnicity, gender and age varied).
@@ -300,7 +300,7 @@ class Builder:
         samples plausible, 2-sigma still human (the resulting per-vertex RMS at 1 sigma: MANIFEST ``identity_rms_1sigma_mm``).
 
         The HELDOUT_TARGETS are normalised the same way but left out of the PCA (recorded in the MANIFEST as
-        ``identity_heldout_targets``); ``fdt.heldout`` builds the test performers from them.
+        ``identity_heldout_targets``); ``groundtruth.heldout`` builds the test performers from them.
         """
         src, hv = self.src, self.hv
         base = self.mean

@@ -1,4 +1,4 @@
-"""Identity targets held out of the identity basis (issue 5) and the test performers made of them (fdt.heldout)."""
+"""Identity targets held out of the identity basis (issue 5) and the test performers made of them (groundtruth.heldout)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def m():
 
 @pytest.fixture(scope="module")
 def performers():
-    from fdt.heldout import heldout_identity
+    from groundtruth.heldout import heldout_identity
 
     return {s: heldout_identity(s) for s in SEEDS}
 
@@ -64,7 +64,7 @@ def test_heldout_targets_are_absent_from_the_basis(m):
     assert np.array_equal(portable({"b": b.id_basis.astype(np.float32)})["b"], m.id_basis)
     # and the held-out local fields really lie mostly outside its span (nose-hump-incr least: it resembles the nose
     # scale/translation sliders)
-    from fdt.heldout import heldout_fields
+    from groundtruth.heldout import heldout_fields
 
     F = heldout_fields()
     B = m.id_basis.reshape(m.n_id, -1).astype(np.float64)
@@ -75,7 +75,7 @@ def test_heldout_targets_are_absent_from_the_basis(m):
 
 
 def test_heldout_identity_is_deterministic(tmp_path, monkeypatch, performers):
-    import fdt.heldout as h
+    import groundtruth.heldout as h
 
     monkeypatch.setenv("FACECORE_CACHE", str(tmp_path))  # recompute from the wheel, not from the cache
     h.heldout_fields.cache_clear()
@@ -121,7 +121,7 @@ def test_heldout_identity_is_a_plausible_head(m, performers):
 
 
 def test_heldout_helpers_follow_the_performer(m):
-    from fdt.heldout import heldout_helpers
+    from groundtruth.heldout import heldout_helpers
 
     H, H0 = heldout_helpers(201), heldout_helpers(201, scale=0.0)
     assert set(H) == set(m.helpers)
@@ -129,7 +129,7 @@ def test_heldout_helpers_follow_the_performer(m):
         assert H[k].shape == v.shape and np.abs(H0[k] - v).max() < 1e-4, k
         assert 0.1 < np.linalg.norm(H[k] - v, axis=1).max() < 10.0, k
     # the eyeballs stay centred in the lid openings of the performer (the mean head's unmoved eyeballs would not)
-    from fdt.heldout import heldout_identity
+    from groundtruth.heldout import heldout_identity
 
     V = heldout_identity(201)
     for side, eye in (("l", "eye_l"), ("r", "eye_r")):
@@ -141,7 +141,7 @@ def test_heldout_helpers_follow_the_performer(m):
 
 
 def test_heldout_identity_is_not_in_the_basis(m, performers):
-    from fdt.heldout import heldout_residual_mm
+    from groundtruth.heldout import heldout_residual_mm
 
     face = np.setdiff1d(np.arange(m.n_vertices), m.artificial_contour)
     for seed, V in performers.items():

@@ -1,10 +1,10 @@
-"""The NumPy side of ``fdt.render_cycles`` (no rendering): the UV rasteriser, the eyebrow density and the skin
+"""The NumPy side of ``groundtruth.render_cycles`` (no rendering): the UV rasteriser, the eyebrow density and the skin
 texture painter, on synthetic masks with known regions and on the real head model's UV layout."""
 
 import numpy as np
 import pytest
 
-from fdt import render_cycles as rc
+from groundtruth import render_cycles as rc
 
 S = 256
 

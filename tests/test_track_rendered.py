@@ -1,10 +1,10 @@
 """The tracker on clips rendered from the head model with known head pose and expression (issue 5, rendered
 ground truth), against per-frame landmarks + PnP.
 
-Clips: ``fdt.calibrate_clips.motion(96, seed)`` (yaw +-25, pitch +-10, roll +-6 deg; a jaw opening, a blink, a
-smile) rendered with Cycles (``fdt.render_cycles``: painted skin texture, brows, lashes, iris/pupil eyes, key/fill/
+Clips: ``groundtruth.rendered_clips.motion(96, seed)`` (yaw +-25, pitch +-10, roll +-6 deg; a jaw opening, a blink, a
+smile) rendered with Cycles (``groundtruth.render_cycles``: painted skin texture, brows, lashes, iris/pupil eyes, key/fill/
 rim light) in a subprocess (cached by content hash under ``facecore.paths.cache_dir("renders")``; a clip not
-cached is rendered first, which is slow). Identities: ``fdt.heldout.heldout_identity(seed)`` (seeds 201-203), made only of identity
+cached is rendered first, which is slow). Identities: ``groundtruth.heldout.heldout_identity(seed)`` (seeds 201-203), made only of identity
 targets held out of the tracker's identity basis (``tests/test_heldout.py`` checks they lie outside it).
 
 The levels reached are printed per seed (``pytest -s``; rotation error median / p95 for the tracker and for
@@ -29,14 +29,14 @@ SEEDS = (201, 202, 203)
 N = 96
 
 
-RENDERER = "cycles"  # fdt.render_cycles: painted skin, brows, lashes, iris/pupil eyes, 3-point light
-IDENTITY = "heldout"  # fdt.heldout.heldout_identity(seed): identity targets held out of the tracker's basis
+RENDERER = "cycles"  # groundtruth.render_cycles: painted skin, brows, lashes, iris/pupil eyes, 3-point light
+IDENTITY = "heldout"  # groundtruth.heldout.heldout_identity(seed): identity targets held out of the tracker's basis
 
 
 @pytest.fixture(scope="module")
 def runs():
-    from fdt import calibrate_clips as C
-    from fdt import fap_truth
+    from groundtruth import fap_truth
+    from groundtruth import rendered_clips as C
 
     out = {}
     for seed in SEEDS:
@@ -47,7 +47,7 @@ def runs():
         except FileNotFoundError:
             clip = None
         if clip is None:
-            r = subprocess.run([sys.executable, "-m", "fdt.calibrate_clips", str(seed), str(N), "--renderer", RENDERER,
+            r = subprocess.run([sys.executable, "-m", "groundtruth.rendered_clips", str(seed), str(N), "--renderer", RENDERER,
                                 "--identity", IDENTITY], cwd=ROOT, capture_output=True, text=True, timeout=900)
             assert r.returncode == 0, r.stderr[-2000:]
             clip = C.render_clip(seed, rot, arkit, renderer=RENDERER, identity=IDENTITY)

@@ -1,6 +1,6 @@
 """Expression transfer onto another head mesh (issue 13 item 1, facecore.transfer).
 
-Ground truth: a held-out MakeHuman identity (``fdt.heldout``, not in the identity basis) remeshed to another
+Ground truth: a held-out MakeHuman identity (``groundtruth.heldout``, not in the identity basis) remeshed to another
 topology (midpoint subdivision, then two Laplacian relaxation steps with every vertex put back onto the original
 surface (the rims of the openings stay): its triangle + barycentric coordinates on the model's topology are known
 exactly). The FDT's own
@@ -30,7 +30,7 @@ def remeshed_head(m, seed: int):
     import trimesh
 
     from facecore.transfer.geometry import ClosestPoint, boundary_vertices, vertex_neighbours
-    from fdt.heldout import heldout_identity
+    from groundtruth.heldout import heldout_identity
 
     Vh = heldout_identity(seed)
     T = np.asarray(m.triangles)
@@ -312,7 +312,7 @@ def test_blender_keys_on_an_imported_obj_head_landmarks_found_on_a_render(bpy_cl
         fh.writelines("f %d %d %d\n" % tuple(t) for t in F2 + 1)
     ob = TO.import_head(obj)
     assert len(ob.data.vertices) == len(P)
-    from fdt.heldout import heldout_helpers
+    from groundtruth.heldout import heldout_helpers
 
     y_to_z = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # what Blender's OBJ importer does to Y-up data
     for h in ("eye_l", "teeth_lower"):  # separate helper objects, as a head file often has them
@@ -451,12 +451,12 @@ def test_head_from_another_source_mediapipe_canonical_face(mf):
 
 @pytest.mark.slow
 def test_helpers_eyes_teeth_lashes_found_and_moved(mf, cm_case):
-    """The held-out performer's own eyeballs, teeth, tongue and lashes (``fdt.heldout.heldout_helpers``) as separate
+    """The held-out performer's own eyeballs, teeth, tongue and lashes (``groundtruth.heldout.heldout_helpers``) as separate
     objects in cm: each is matched to its model helper and gets the keys that move it; the lower teeth follow
     open_jaw, the eyes turn with eyeLook*, the lashes close with the lids as the FDT/model fields say."""
     from facecore.fdt import fap_name, fapu
     from facecore.transfer import helpers
-    from fdt.heldout import heldout_helpers
+    from groundtruth.heldout import heldout_helpers
 
     m, f = mf
     P, F2, corr, Vh, S, res = cm_case

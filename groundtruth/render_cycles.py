@@ -22,7 +22,7 @@ triangles, helper eyes, lashes, teeth, tongue). :func:`setup` turns it into a Cy
   neutral grey world (``BACKGROUND``) that also lights a little.
 * **Cycles**: CPU, ``SAMPLES`` samples, fixed seed, OpenImageDenoise (the bpy 5.0.1 wheel has it; ``denoiser``
   in the returned dict says which was used), fast quality (the clips are rendered once and cached;
-  ``fdt.calibrate_clips`` prints the seconds per frame).
+  ``groundtruth.rendered_clips`` prints the seconds per frame).
 
 Everything is deterministic: fixed noise seeds for the texture, a fixed Cycles seed (re-rendering a clip, or any
 subset of its frames, in another process gave bit-identical PNGs).

@@ -1,5 +1,5 @@
-"""Rendered clips of the head model with known head pose and expression (ground truth for calibration and for
-the tracker's acceptance, issue 5).
+"""Rendered clips of the head model with known head pose and expression (ground truth for the tracker's and the
+landmark front end's tests and benchmarks, issue 5).
 
 A clip is the head model with an identity, animated with head rotations ``rot_deg`` (F, 3) ``[pitch, yaw, roll]``
 (MPEG-4 signs, degrees, relative to frontal) and ARKit expression weights (0..1 per frame), rendered 320x240
@@ -7,14 +7,14 @@ A clip is the head model with an identity, animated with head rotations ``rot_de
 
 Identity (``identity=``):
 
-* ``"heldout"`` (default of :func:`render_clip`, the tracker acceptance clips): ``fdt.heldout.heldout_identity(
+* ``"heldout"`` (default of :func:`render_clip`, the tracker acceptance clips): ``groundtruth.heldout.heldout_identity(
   seed)``, a head made only of identity targets held out of the tracker's identity basis;
 * ``"basis"``: ``sample_identity(default_rng(seed), 1.0, 10 components)`` of the basis itself (the demo
   performer's recipe; the demo clip uses seed 7), inside the tracker's identity space.
 
 Renderer (``renderer=``):
 
-* ``"cycles"`` (default of :func:`render_clip`): ``fdt.render_cycles``: painted skin texture from the MPFB2 UV
+* ``"cycles"`` (default of :func:`render_clip`): ``groundtruth.render_cycles``: painted skin texture from the MPFB2 UV
   masks, eyebrows, lashes, iris/pupil eyes, key/fill/rim light, Cycles 4 samples + OpenImageDenoise (slow: a
   96-frame clip takes minutes on 2 shared cores; ``main`` prints the seconds per frame);
 * ``"workbench"``: flat materials (lips, brows, irises), Workbench studio light, several times faster.
@@ -25,27 +25,26 @@ mesh projected into the image (``lm2d`` (F, 68, 2), inner points from ``lm_verti
 by ``HeadModel.jaw_contour`` for the pose).
 
 Frames are cached by a content hash (:func:`clip_key`: recipe, renderer, identity mode and mesh vertices, head
-model, renderer source) under ``facecore.paths.cache_dir("renders")``; a cached clip loads in well under a
-second.
+model, the rendering code by :func:`groundtruth.cachekey.code_digest`, not by file names) under
+``facecore.paths.cache_dir("renders")``; a cached clip loads in well under a second.
 
     clip = render_clip(201, rot_deg, {"jawOpen": w})   # -> Clip(images BGR uint8, focal_px, rot_deg, arkit, ...)
-    .venv/bin/python -m fdt.calibrate_clips 201 96 [--renderer cycles|workbench] [--identity heldout|basis]
+    .venv/bin/python -m groundtruth.rendered_clips 201 96 [--renderer cycles|workbench] [--identity heldout|basis]
         [--report] [--sheet out.png]
 """
 
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-SIZE = (320, 240)
-ROOT = Path(__file__).resolve().parent.parent
+from groundtruth.cachekey import code_digest
 
+SIZE = (320, 240)
 
 RENDERERS = ("cycles", "workbench")
 IDENTITIES = ("heldout", "basis")
@@ -93,13 +92,8 @@ def identity_vertices(seed: int, identity: str = "heldout") -> np.ndarray:
         a = m.sample_identity(np.random.default_rng(seed), scale=1.0, n_components=min(10, m.n_id))
         return m.shape(a_id=a)
     if identity == "heldout":
-        try:
-            from fdt.heldout import heldout_identity
-        except ImportError as exc:
-            raise RuntimeError(
-                "identity='heldout' needs fdt/heldout.py (heldout_identity(seed) -> (V, 3) neutral vertices made "
-                f"only of identity targets held out of the tracker's basis), which is not available: {exc}. "
-                "Use identity='basis' (an in-basis identity) meanwhile.") from exc
+        from groundtruth.heldout import heldout_identity
+
         return np.asarray(heldout_identity(seed), np.float64)
     raise ValueError(f"identity must be one of {IDENTITIES}, got {identity!r}")
 
@@ -178,7 +172,7 @@ def _render(seed: int, rot_deg: np.ndarray, arkit: dict, out_dir: Path, *, purpo
         src = f"{purpose} (hm08, {identity} identity seed {seed})"
     spec = S.build_spec(perf, None, source=src)
     if renderer == "cycles":
-        from fdt import render_cycles
+        from groundtruth import render_cycles
 
         render_cycles.prepare_spec(spec, m)
     res = avatar.build(spec, scene)
@@ -206,20 +200,24 @@ def clip_key(seed: int, rot_deg, arkit: dict, renderer: str = "cycles", identity
              vertices=None) -> str:
     """Content hash of a clip: recipe (seed, rotations, ARKit weights, size), renderer and identity mode, the
     performer's neutral vertices (sha256 of the rounded (V, 3) mm array; computed from ``seed``/``identity``
-    when not given), the head model file, the source of :func:`_render` and :func:`_truth`, and for Cycles the
-    source of ``fdt/render_cycles.py`` (painter, materials, lights, sampling)."""
+    when not given), the head model file, the code of :func:`_render` and :func:`_truth`, and for Cycles the
+    code of ``render_cycles`` (painter, materials, lights, sampling). Code enters by :func:`code_digest` (its syntax
+    without docstrings and imports), so moving or renaming these files does not re-render a clip."""
+    from facecore.model import MODEL_FILE
+    from groundtruth import render_cycles
+
     if vertices is None:
         vertices = identity_vertices(seed, identity)
     h = hashlib.sha256()
-    h.update(json.dumps([2, seed, np.round(np.asarray(rot_deg, float), 6).tolist(),
+    h.update(json.dumps([3, seed, np.round(np.asarray(rot_deg, float), 6).tolist(),
                          {k: np.round(np.asarray(v, float), 6).tolist() for k, v in sorted(arkit.items())},
                          SIZE, renderer, identity]).encode())
     h.update(hashlib.sha256(np.ascontiguousarray(np.round(np.asarray(vertices, np.float64), 6)).tobytes()).digest())
-    h.update((ROOT / "facecore" / "data" / "head_model.npz").read_bytes())
+    h.update(MODEL_FILE.read_bytes())
     for fn in (_render, _truth):  # how the scene is built and the truth read
-        h.update(inspect.getsource(fn).encode())
+        h.update(code_digest(fn))
     if renderer == "cycles":
-        h.update((ROOT / "fdt" / "render_cycles.py").read_bytes())
+        h.update(code_digest(render_cycles))
     return h.hexdigest()[:20]
 
 
@@ -435,12 +433,12 @@ def contact_sheet(clip: Clip, frames, out: Path, labels=None, scale: int = 2, ch
 
 
 def main(argv=None) -> int:
-    """``python -m fdt.calibrate_clips SEED [N] [--renderer cycles|workbench] [--identity heldout|basis]
+    """``python -m groundtruth.rendered_clips SEED [N] [--renderer cycles|workbench] [--identity heldout|basis]
     [--report] [--sheet PNG]``: render (cache) the ``motion(N, SEED)`` clip; ``--report`` prints detection,
     landmark and PnP figures against the truth (JSON)."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m fdt.calibrate_clips", description=main.__doc__)
+    ap = argparse.ArgumentParser(prog="python -m groundtruth.rendered_clips", description=main.__doc__)
     ap.add_argument("seed", type=int)
     ap.add_argument("n", type=int, nargs="?", default=96)
     ap.add_argument("--renderer", choices=RENDERERS, default="cycles")

@@ -5,7 +5,7 @@ the tracker's identity basis, so the test is not the model fitting itself". ``fd
 ``HELDOUT_TARGETS`` (35 local sliders spread over head shape, nose, mouth, chin/jaw, cheeks, eyes, brows/forehead
 and 3 adult macros) out of the identity PCA; this module builds random performers from those targets only::
 
-    from fdt.heldout import heldout_identity, heldout_residual_mm
+    from groundtruth.heldout import heldout_identity, heldout_residual_mm
     V = heldout_identity(201)            # (3260, 3) float64, mm, MPEG-4 head frame, order of model.load().mean
     heldout_residual_mm(V)               # RMS mm the identity basis cannot explain (least squares)
     H = heldout_helpers(201)             # {"eye_l": (n,3), ...}: eyeballs, teeth, tongue, lashes moved alike
@@ -23,7 +23,7 @@ as in the build, but ``PERFORMER_TAU_LOCAL`` = 0.3 for the local sliders instead
 0.07 spreads the local prior over 252 sliders (whole-head RMS of its local part 2.1 mm, mostly from big sliders
 such as head-scale-* and forehead-nubian-*); 35 held-out sliders at 0.07 leave a performer too close to what the
 basis explains to test anything. Matching the local prior's energy on the 35 held-out sliders would need 0.41
-(2.5-sigma draws then reach full slider values); 0.3 is the documented compromise [D] (``python -m fdt.heldout
+(2.5-sigma draws then reach full slider values); 0.3 is the documented compromise [D] (``python -m groundtruth.heldout
 SEEDS`` prints each performer's offset from the mean head and residual outside the basis). ``scale`` multiplies all taus;
 ``heldout_identity(seed, scale=0.07 / 0.3)`` is *not* the build's prior either, because the macros are scaled too.
 
