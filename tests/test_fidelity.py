@@ -69,6 +69,24 @@ def test_slope_and_pearson():
     assert np.isnan(fidelity.pearson(x, np.zeros(50)))
 
 
+def test_pitch_subsets_pnp_recovers_a_known_pose():
+    """bench/pitch_subsets.py's PnP on a subset: a layout projected at a known pose gives that pose back."""
+    import pitch_subsets
+
+    from facecore import model as fm
+
+    L = fm.load().landmarks_3d()
+    f, cx, cy = 300.0, 199.5, 149.5
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    H_true = _rot(2, 3.0) @ _rot(1, 10.0) @ _rot(0, -15.0)  # Rz(roll) Ry(yaw) Rx(pitch): pitch -15 = head up
+    R = fidelity.C_FLIP @ H_true
+    Xc = L @ R.T + np.array([5.0, -10.0, 600.0])
+    uv = Xc[:, :2] / Xc[:, 2:] * f + [cx, cy]
+    for idx in pitch_subsets.SUBSETS.values():
+        H = fidelity.C_FLIP @ pitch_subsets.pnp(L[idx], uv[idx], K)
+        np.testing.assert_allclose(fidelity.euler(H[None])[0], [-15.0, 10.0, 3.0], atol=1e-4)
+
+
 # ---------------------------------------------------------------------------------------------- real clips
 PEERS_MISSING = not fidelity.PEERS_PY.exists()
 needs_peers = pytest.mark.skipif(PEERS_MISSING, reason=f"{fidelity.PEERS_PY} missing: run `make peers` "
