@@ -96,7 +96,10 @@ TARGETS = ("pose_offset", "pose_after", "r_pitch", "r_jawOpen", "r_eyeBlinkLeft"
            "r_mouthSmileLeft", "r_mouthSmileRight", "idle", "median_r", "slope_jawOpen", "slope_eyeBlinkLeft",
            "slope_eyeBlinkRight", "jitter", "lag_yaw_mp", "lag_yaw_dl", "lag_blink_mp", "lag_blink_dl", "sign_test")
 
-_POSE = "head pitch bias: facecore's frame is ~10 deg pitched against MediaPipe's (issue 12 item 2)"
+_POSE = ("head pitch bias against MediaPipe (issue 12 item 2): from dlib's points alone a pitched head and a nose "
+         "placed higher cannot be told apart, so the mean head's nose proportions set the absolute pitch, and dlib's "
+         "points sit elsewhere on a real face than MediaPipe's; dlib+PnP on MediaPipe's own canonical face is "
+         "biased the same way on cap12 and cap13 (bench/pitch_subsets.py)")
 _BLINK = ("blinks do not follow the eyelids: the landmark cascade closes the lids only part way and the fitted "
           "lids follow the cascade only in part (issue 12 item 3)")
 _SMILE = ("cap13: the tracked smile goes into units that part the lips (mh:mouth-part-later, mouthUpperUp, "
