@@ -1,8 +1,8 @@
 """Facial keys for the user's own head mesh (issue 13 item 1): Blender glue around ``facecore.transfer``.
 
 Reads the selected mesh (world space, triangulated), finds its 68 landmarks on orthographic Workbench renders
-(``facecore.transfer.landmarks``: each of ``CANDIDATE_VIEWS`` until facecore's detector finds a face, then a
-render zoomed on that face for the predictor) unless a JSON of 68 world-space points is given, runs the
+(``facecore.transfer.landmarks``: each of ``CANDIDATE_VIEWS`` until facecore's detector finds a face, then any
+axis and the views between them turned in the image plane; then a render zoomed on that face for the predictor) unless a JSON of 68 world-space points is given, runs the
 transfer and writes the FAP- and ARKit-named shape keys on the mesh (object space) with ``facecore_fap_ranges``
 on the object, as the demo avatar has them; other mesh objects of the scene that sit where facecore's eyes,
 teeth, tongue or lashes sit after the registration get the keys that move those (``facecore.transfer.helpers``).
@@ -87,7 +87,8 @@ def find_landmarks(scene, ob, V, T, work_dir=None):
     from facecore.transfer import landmarks as L
 
     def points_on(view, img, name):
-        """68 back-projected points from a view on which a face was detected (zoomed render first)."""
+        """68 back-projected points from a view on which a face was detected (zoomed render first); None unless
+        there are enough of them and they fit a face."""
         found = L.detect(img)
         if found is None:
             return None, view
@@ -95,39 +96,50 @@ def find_landmarks(scene, ob, V, T, work_dir=None):
         found2 = L.detect(_render(scene, [ob], close, d / f"{name}_face.png"))
         pts, v = (found2[0], close) if found2 is not None else (found[0], view)
         X = L.back_project(pts, v, V, T)
-        return (X if np.isfinite(X).all(1).sum() >= 40 else None), v
+        return (X if np.isfinite(X).all(1).sum() >= 40 and L.fits_face(X, _model()) else None), v
+
+    def search(view, img, name, turns):
+        """The first turn of ``turns`` under which the render ``img`` of ``view`` shows a face whose points are
+        found (:func:`points_on` on the turned view's own render): ``(points, view)``, or ``(None, view)``."""
+        for deg, tv, _ in L.detect_turned(img, view, turns):
+            X, v = points_on(tv, img if deg == 0 else _render(scene, [ob], tv, d / f"{name}_turned{deg}.png"),
+                             f"{name}t{deg}")
+            if X is not None:
+                return X, v
+        return None, view
 
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(work_dir or tmp)
-        views = [L.view_for(V, fwd, up, RENDER_PX, RENDER_PX) for fwd, up in L.CANDIDATE_VIEWS + L.EXTRA_VIEWS]
+        axes = L.CANDIDATE_VIEWS + L.EXTRA_VIEWS
+        views = [L.view_for(V, fwd, up, RENDER_PX, RENDER_PX) for fwd, up in axes + L.OBLIQUE_VIEWS]
         images = {}
         for i, view in enumerate(views[:len(L.CANDIDATE_VIEWS)]):  # the usual axes, upright: one render each
             images[i] = _render(scene, [ob], view, d / f"view{i}.png")
             X, v = points_on(view, images[i], f"view{i}")
             if X is not None:
                 break
-        else:  # any axis, the render turned in the image plane
+        else:  # any axis, then between the axes, the render turned in the image plane
             X = None
             for i, view in enumerate(views):
                 img = images.get(i)
                 if img is None:
                     img = images[i] = _render(scene, [ob], view, d / f"view{i}.png")
-                hit = L.detect_turned(img, view, L.IMAGE_TURNS_DEG[1:] if i < len(L.CANDIDATE_VIEWS) else
-                                      L.IMAGE_TURNS_DEG)
-                if hit is None:
-                    continue
-                X, v = points_on(hit[0], _render(scene, [ob], hit[0], d / f"view{i}_turned.png"), f"view{i}t")
+                X, v = search(view, img, f"view{i}", L.IMAGE_TURNS_DEG[1:] if i < len(L.CANDIDATE_VIEWS) else
+                              L.IMAGE_TURNS_DEG)
                 if X is not None:
                     break
         if X is None:
             raise L.LandmarkError(f"{ob.name}: facecore's face detector found no face on renders of the mesh "
-                                  f"from the 6 axis directions, each turned in 45 deg steps (give the landmarks "
+                                  f"from {len(views)} directions (the 6 axes and the {len(L.OBLIQUE_VIEWS)} "
+                                  f"between them), each turned in {L.TURN_STEP_DEG} deg steps (give the landmarks "
                                   "as a JSON of 68 points)")
         for k in range(3):  # a face seen obliquely: again straight along the forward axis its points give
             straight = L.facing_view(V, X, v, _model(), RENDER_PX, RENDER_PX)
             if straight is None:
                 break
-            X2, v2 = points_on(straight, _render(scene, [ob], straight, d / f"facing{k}.png"), f"facing{k}")
+            # the up the points give may be off too: the render is searched turned in the image plane
+            X2, v2 = search(straight, _render(scene, [ob], straight, d / f"facing{k}.png"), f"facing{k}",
+                            L.IMAGE_TURNS_DEG)
             if X2 is None:
                 break
             X, v = X2, v2

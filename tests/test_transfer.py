@@ -236,9 +236,11 @@ def test_landmarks_that_do_not_fit_a_face_are_refused(mf):
 
 
 @pytest.mark.slow
-def test_blender_head_turned_away_from_the_axes_is_found(bpy_clean, mf, tmp_path):
-    """An OBJ head turned 100 deg about its up axis and rolled 30 deg (it faces none of the usual axes and is not
-    upright on any axis render): the automatic landmarks are found (axis renders turned in the image plane, then a
+@pytest.mark.parametrize("turn_deg, roll_deg", [(100.0, 30.0), (35.0, 30.0)])
+def test_blender_head_turned_away_from_the_axes_is_found(bpy_clean, mf, tmp_path, turn_deg, roll_deg):
+    """An OBJ head turned about its up axis and rolled (it faces none of the usual axes and is not upright on any
+    axis render; turned 35 deg it is seen too obliquely from the nearest axis for an upright detector): the
+    automatic landmarks are found (axis renders and the views between the axes, turned in the image plane, then a
     render straight along the face) and the reported facing is the head's true forward and up."""
     import bpy
 
@@ -246,7 +248,7 @@ def test_blender_head_turned_away_from_the_axes_is_found(bpy_clean, mf, tmp_path
 
     m, _ = mf
     P, F2, corr, Vh = remeshed_head(m, 201)
-    a, b = np.radians(100.0), np.radians(-30.0)
+    a, b = np.radians(turn_deg), np.radians(-roll_deg)
     Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     Rz = np.array([[np.cos(b), -np.sin(b), 0], [np.sin(b), np.cos(b), 0], [0, 0, 1]])
     R = Ry @ Rz  # in the OBJ's Y-up frame

@@ -5,9 +5,11 @@ Automatic: the Blender side renders the target with an orthographic camera (:cla
 ``ShapePredictor``) finds a face; the 68 image points are back-projected along the view direction onto the
 nearest surface (:func:`back_project`). A head that faces none of the usual axes (turned about its up axis, lying
 on its side, imported without the axis conversion) is searched for on every render turned in the image plane
-(:data:`IMAGE_TURNS_DEG`, :func:`detect_turned`) and on the two remaining axis views (:data:`EXTRA_VIEWS`); the
-points found are then fitted by a similarity (:func:`facing`) and the face rendered once more straight along its
-own forward axis (:func:`facing_view`). Override: a JSON file of 68 3D points (:func:`load_points`).
+(:data:`IMAGE_TURNS_DEG`, :func:`detect_turned`), on the two remaining axis views (:data:`EXTRA_VIEWS`) and on
+the views between the axes (:data:`OBLIQUE_VIEWS`); points that do not fit a face (:func:`fits_face`: the
+detector fired on the top or the back of the head) are passed over. The points found are then fitted by a
+similarity (:func:`facing`) and the face rendered once more straight along its own forward axis
+(:func:`facing_view`). Override: a JSON file of 68 3D points (:func:`load_points`).
 """
 
 from __future__ import annotations
@@ -26,8 +28,38 @@ CANDIDATE_VIEWS = (((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), ((0.0, 0.0, -1.0), (0.0, 
 # the remaining axis views (the face towards +-X: a head turned 90 deg about its up axis)
 EXTRA_VIEWS = (((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)), ((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
                ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
-# in-plane turns (clockwise, degrees) of a render tried by detect_turned; the detector finds upright faces only
-IMAGE_TURNS_DEG = (0, 90, 180, 270, 45, 135, 225, 315)
+
+
+def _oblique_views():
+    """The 12 directions halfway between two axes and the 8 between three (a cube's edges and corners: every
+    direction is within about 35 deg of one of them or of an axis), each with an up perpendicular to it (the
+    in-plane turns of :func:`detect_turned` cover the rest)."""
+    out = []
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        k = 3 - i - j
+        for si in (1.0, -1.0):
+            for sj in (1.0, -1.0):
+                f = np.zeros(3)
+                f[i], f[j] = si, sj
+                up = np.zeros(3)
+                up[k] = 1.0
+                out.append((tuple(f / np.linalg.norm(f)), tuple(up)))
+    for sx in (1.0, -1.0):
+        for sy in (1.0, -1.0):
+            for sz in (1.0, -1.0):
+                f = np.array([sx, sy, sz]) / np.sqrt(3.0)
+                up = np.array([0.0, 0.0, 1.0]) - f[2] * f
+                out.append((tuple(f), tuple(up / np.linalg.norm(up))))
+    return tuple(out)
+
+
+# views between the axes (a head turned part of the way about its up axis: the frontal detector misses a face
+# seen further than about 30 deg from the front), tried after every axis view
+OBLIQUE_VIEWS = _oblique_views()
+# in-plane turns (clockwise, degrees) of a render tried by detect_turned, the nearest to upright first: the
+# detector finds a face rolled by up to about 15 deg from upright only
+TURN_STEP_DEG = 20
+IMAGE_TURNS_DEG = tuple(sorted(range(0, 360, TURN_STEP_DEG), key=lambda d: (min(d, 360 - d), d)))
 REFINE_DEG = 8.0  # a view further than this from the face's own forward/up axes is re-rendered along them
 
 
@@ -100,8 +132,8 @@ def turned(view: OrthoView, deg: float) -> OrthoView:
 
 
 def detect_turned(image: np.ndarray, view: OrthoView, turns=IMAGE_TURNS_DEG, detector=None):
-    """The first of ``turns`` (clockwise degrees) under which facecore's detector finds a face in ``image`` (the
-    render of ``view``; square): ``(turned view, box in that view's pixels)``, or None."""
+    """Yields, for each of ``turns`` (clockwise degrees) in order under which facecore's detector finds a face in
+    ``image`` (the render of ``view``; square), ``(degrees, turned view, box in that view's pixels)``."""
     import cv2
 
     from facecore.landmarks import FaceDetector
@@ -114,8 +146,7 @@ def detect_turned(image: np.ndarray, view: OrthoView, turns=IMAGE_TURNS_DEG, det
             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         found = det.detect_one(img)
         if found is not None:
-            return turned(view, deg), found.box
-    return None
+            yield deg, turned(view, deg), found.box
 
 
 def facing(points: np.ndarray, model=None, weights=None):
@@ -128,6 +159,20 @@ def facing(points: np.ndarray, model=None, weights=None):
     m = model or _model.load()
     _, R, _, _ = fit_landmarks(m, points, DETECTED_WEIGHTS if weights is None else weights)
     return R @ np.array([0.0, 0.0, 1.0]), R @ np.array([0.0, 1.0, 0.0])
+
+
+def fits_face(points: np.ndarray, model=None) -> bool:
+    """Do 68 detected points (68,3; NaN rows unknown) fit a face (:func:`facecore.transfer.register.trusted_fit_mm`
+    within ``FIT_MAX_MM`` under ``DETECTED_WEIGHTS``)? Points the detector found on something else (the top or the
+    back of a head) do not."""
+    from facecore import model as _model
+
+    from .register import FIT_MAX_MM, trusted_fit_mm
+
+    try:
+        return trusted_fit_mm(model or _model.load(), points, DETECTED_WEIGHTS) <= FIT_MAX_MM
+    except ValueError:  # too few usable points
+        return False
 
 
 def facing_view(V: np.ndarray, points: np.ndarray, view: OrthoView, model=None, width: int = 512,

@@ -94,6 +94,17 @@ def fit_landmarks(model, target_lm: np.ndarray, weights: np.ndarray | None = Non
     return s, R, t, a
 
 
+def trusted_fit_mm(model, target_lm: np.ndarray, weights: np.ndarray, fit=None) -> float:
+    """RMS (mm, model frame) of the trusted landmarks (finite, ``weights`` >= 0.5) after the similarity + identity
+    fit ``fit`` = ``(s, R, t, a_id)`` of :func:`fit_landmarks` (computed when None); compared with FIT_MAX_MM."""
+    y = np.asarray(target_lm, float)
+    w = np.asarray(weights, float)
+    s, R, t, a = fit_landmarks(model, y, w) if fit is None else fit
+    trusted = np.isfinite(y).all(1) & (w >= 0.5)
+    shape = np.asarray(model.mean, float) + np.tensordot(a, np.asarray(model.id_basis, float), axes=1)
+    return float(np.sqrt(np.mean(np.sum((model.landmarks_3d(shape)[trusted] - (y[trusted] - t) @ R / s) ** 2, 1))))
+
+
 def nonrigid(source_V: np.ndarray, tris: np.ndarray, target_points: np.ndarray, lm_tri_bary=None,
              lm_target=None, steps=None, distance_mm: float = 12.0) -> np.ndarray:
     """Non-rigid ICP (Amberg et al. 2007, ``trimesh.registration.nricp_amberg``) of the mesh (source_V, tris)
@@ -152,9 +163,8 @@ def register(model, target_V: np.ndarray, target_lm: np.ndarray, weights=None, i
     yl = np.asarray(target_lm, float)
     ok = np.isfinite(yl).all(1)
     w = LANDMARK_WEIGHTS if weights is None else np.asarray(weights, float)
-    trusted = ok & (w >= 0.5)
-    if trusted.any():
-        fit = np.sqrt(np.mean(np.sum((model.landmarks_3d(shape)[trusted] - (yl[trusted] - t) @ R / s) ** 2, 1)))
+    if (ok & (w >= 0.5)).any():
+        fit = trusted_fit_mm(model, yl, w, (s, R, t, a))
         if fit > FIT_MAX_MM:
             raise ValueError(f"the 68 landmarks do not fit a face: {fit:.1f} mm RMS after the similarity + identity "
                              f"fit (at most {FIT_MAX_MM:g}); are they in iBUG 68 order, not mirrored (left/right "
