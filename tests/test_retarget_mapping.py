@@ -215,3 +215,27 @@ def test_quaternion_helpers_roundtrip():
     flipped[1::2] *= -1
     cont = rot.make_continuous(flipped)
     assert (np.sum(cont[1:] * cont[:-1], axis=1) >= 0).all()
+
+
+@pytest.mark.slow
+def test_track_input_gives_the_avatar_the_arkit_weights_facecore_fap_writes(samples, tmp_path):
+    """A TRACK.npz given to retarget / the add-on's Apply reaches an ARKit avatar with the weights ``facecore fap
+    --arkit`` writes for it (FAPs from the neutral, then the FAP -> ARKit map: what bench_fidelity measures), not
+    with the tracker's raw expression coefficients of the ARKit-named units."""
+    from facecore.cli import main as cli
+    from facecore.retarget import inputs
+    from facecore.track import driver
+
+    track = tmp_path / "carphone.npz"
+    driver.track_to_file(samples("carphone"), track, end=90)
+    assert cli(["fap", str(track), "-o", str(tmp_path / "c.fap"), "--arkit", str(tmp_path / "a.json")]) == 0
+    doc = json.loads((tmp_path / "a.json").read_text())
+    info = inputs.load(track)
+    clip = info.clip
+    assert clip.arkit_names == doc["names"]
+    want = np.asarray(doc["weights"], dtype=np.float64)
+    np.testing.assert_allclose(np.nan_to_num(clip.arkit), want, atol=1e-5)
+    # the tracker's raw coefficients differ (no neutral, the MakeHuman-only units left out)
+    raw = inputs.clip_from_track_basic(info.track)
+    j = raw.arkit_names.index("jawOpen")
+    assert np.nanmax(np.abs(raw.arkit[:, j] - want[:, doc["names"].index("jawOpen")])) > 0.05

@@ -3,10 +3,11 @@ track, its head quaternions.
 
 * ``CLIP.fap`` / ``.csv`` / ``.json``: read with ``facecore.fap.fapfile.read``; head rotation from FAPs 48-50.
 * ``TRACK.npz``: ``facecore.track.trackfile.Track``. Its head rotation is the track's quaternion (camera
-  frame, converted by ``mapping``); its ARKit weights are the track's expression coefficients of the 52
-  ARKit units (``expression_names``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
-  the FAP stage's estimator (``facecore.fap.estimate.estimate``, which needs ``facecore.fdt``) when it is
-  available; without it the clip carries only head FAPs and ARKit weights (``InputInfo.notes`` says so).
+  frame, converted by ``mapping``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
+  the FAP stage's estimator (``facecore.fap.estimate.estimate``, which needs ``facecore.fdt``) and the ARKit
+  weights from those FAPs (``facecore.fap.arkit``), as ``facecore fap --arkit`` writes them. Without the
+  estimator the clip carries only head FAPs and the track's own expression coefficients of the ARKit units
+  (``expression_names``) as ARKit weights, without a neutral (``InputInfo.notes`` says so).
 """
 
 from __future__ import annotations
@@ -92,9 +93,9 @@ def clip_from_track_basic(track, name: str = ""):
 
 
 def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[int, int] | None = None):
-    """``FapClip`` for a ``Track``: the FAP estimator's when available, else ``clip_from_track_basic``.
-    The ARKit weights are the track's own ARKit expression coefficients either way. ``neutral``: input
-    frame range (inclusive) the estimator calibrates the neutral face on (default: its own choice)."""
+    """``FapClip`` for a ``Track``: the FAP estimator's with ARKit weights from its FAPs (what ``facecore fap
+    --arkit`` writes) when available, else ``clip_from_track_basic``. ``neutral``: input frame range
+    (inclusive) the estimator measures the neutral face on (default: its own choice)."""
     notes = notes if notes is not None else []
     basic = clip_from_track_basic(track, name=Path(path).stem if path else "")
     try:
@@ -104,13 +105,14 @@ def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[
                      "weights only")
         return basic
     try:
-        opts = est.EstimateOptions(neutral=tuple(neutral)) if neutral is not None else None
+        opts = est.EstimateOptions(arkit=True)
+        if neutral is not None:
+            opts.neutral = tuple(neutral)
         clip, _report = est.estimate(track, options=opts, name=str(path) or None)
     except (ValueError, RuntimeError, ImportError, OSError) as exc:
-        notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and ARKit weights only")
+        notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and the track's ARKit "
+                     "coefficients only")
         return basic
-    if clip.arkit is None and basic.arkit is not None:
-        clip.arkit, clip.arkit_names = basic.arkit, basic.arkit_names
     return clip
 
 
