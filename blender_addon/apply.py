@@ -36,7 +36,8 @@ def input_path(st) -> str:
 def options(st) -> M.Options:
     return M.Options(gain=st.gain, smoothing=st.smoothing, translation=st.translation,
                      neutral=(st.neutral_start, st.neutral_end) if st.use_neutral else None,
-                     frame_range=(st.frame_start, st.frame_end) if st.use_frame_range else None)
+                     frame_range=(st.frame_start, st.frame_end) if st.use_frame_range else None,
+                     head_frame=st.head_frame)
 
 
 def mapping_spec(st) -> str:

@@ -36,6 +36,7 @@ def draw_settings(layout, context):
     col.prop(st, "smoothing")
     col.prop(st, "gain")
     if st.head_target != "none":
+        col.prop(st, "head_frame")
         col.prop(st, "translation")
 
     col = layout.column(align=True)

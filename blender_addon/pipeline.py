@@ -162,7 +162,8 @@ def apply_input(info, mapping, targets: Targets, options: M.Options | None = Non
     if targets.head_mode != m.head.target or (targets.bone and targets.bone != m.head.bone):
         m = m.with_head(target=targets.head_mode, bone=targets.bone or m.head.bone)
     t = getattr(info.track, "translation", None) if info.track is not None else None
-    ev = m.evaluate(info.clip, ranges, head_quaternion=info.head_quaternion, options=options, head_translation=t)
+    ev = m.evaluate(info.clip, ranges, head_quaternion=info.head_quaternion, options=options, head_translation=t,
+                    head_reference=info.head_reference)
     scene = bpy.context.scene
     name = action_name or f"facecore_{info.clip.name}"
     report = animation.apply_evaluation(ev, meshes=targets.meshes, armature=targets.armature,

@@ -52,6 +52,12 @@ class FACECORE_PG_settings(bpy.types.PropertyGroup):
     mapping_path: StringProperty(name="Mapping file", subtype="FILE_PATH", description="Custom JSON mapping")
     smoothing: FloatProperty(name="Smoothing", default=0.0, min=0.0, max=1.0,
                              description="Temporal smoothing of the FAP stream: 0 = raw, 1 = strongest")
+    head_frame: EnumProperty(
+        name="Head rotation from", default="neutral",
+        items=[("neutral", "From neutral pose", "Relative to the performer's neutral head pose: the avatar rests "
+                                               "where the performer rests (as MPEG-4 FAPs 48-50)"),
+               ("camera", "To camera", "The head's rotation to the camera, as tracked")],
+        description="What the avatar's head rotation is measured from (video / track input)")
     translation: FloatProperty(name="Head translation", default=0.0, min=0.0, soft_max=2.0,
                                description="Also move the head by the tracked translation times this "
                                            "(0 = rotation only)")

@@ -4,6 +4,9 @@
   FAPs -> demo avatar -> demo.blend -> side-by-side pictures. The saved head bone must reproduce the
   ground-truth head rotation within 1e-4 and the FAP keys the FAP clip (value / upper range bound).
 * real tracking of the first 24 frames (slow): the head bone follows the *track* within 1e-4.
+
+The head rotation is relative to the performer's neutral head pose (the retarget default): the expected
+rotation is ``Hn^T H`` with ``Hn`` the neutral the FAP estimator measures on the demo's track.
 """
 
 from __future__ import annotations
@@ -23,6 +26,16 @@ pytestmark = pytest.mark.slow
 def _demo(out, *extra):
     return subprocess.run([sys.executable, "-m", "facecore", "demo", "--out", str(out), *extra],
                           capture_output=True, text=True, timeout=900)
+
+
+def _from_neutral(out, H):
+    """``Hn^T H``: the head rotations ``H`` relative to the neutral pose the FAP estimator finds on the demo's track."""
+    from facecore.fap import estimate
+    from facecore.track.trackfile import Track
+
+    _, rep = estimate.estimate(Track.load(out / "track.npz"))
+    hn = rot.camera_to_head_rotation(rep.neutral.quaternion[None])[0]
+    return hn.T @ H
 
 
 def _check_blend(bpy, out, want_head_rot, frames):
@@ -52,7 +65,7 @@ def test_demo_with_ground_truth_stand_in(bpy_clean, tmp_path):
     assert img.shape == (2 * 240, 2 * 320, 3)
     truth = json.loads(DEFAULT_CLIP.with_suffix(".json").read_text())
     H = rot.euler_to_head_rotation(*np.radians(np.asarray(truth["rotation_deg"])[:48]).T)
-    _check_blend(bpy_clean, out, H, (0, 10, 24, 47))
+    _check_blend(bpy_clean, out, _from_neutral(out, H), (0, 10, 24, 47))
     # FAP keys = the FAP clip / the avatar's stored upper bounds
     clip = fapfile.read(out / "clip.fap")
     head = bpy_clean.data.objects["facecore_head"]
@@ -87,4 +100,4 @@ def test_demo_real_tracking(bpy_clean, tmp_path):
     t = Track.load(out / "track.npz")
     ok = np.flatnonzero(t.usable())
     H = rot.camera_to_head_rotation(t.quaternion)
-    _check_blend(bpy_clean, out, H, ok[[0, len(ok) // 2, -1]])
+    _check_blend(bpy_clean, out, _from_neutral(out, H), ok[[0, len(ok) // 2, -1]])

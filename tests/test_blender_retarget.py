@@ -368,10 +368,22 @@ def test_retarget_video_tracks_once_and_caches(bpy_clean, avatar_file, tmp_path)
     bpy_clean.ops.wm.open_mainfile(filepath=str(out))
     rig = bpy_clean.data.objects["facecore_rig"]
     ok = np.flatnonzero(track.usable())
-    H = rot.camera_to_head_rotation(track.quaternion)
+    from facecore.fap import estimate
+
+    hn = rot.camera_to_head_rotation(estimate.estimate(track)[1].neutral.quaternion[None])[0]
+    H = hn.T @ rot.camera_to_head_rotation(track.quaternion)  # relative to the neutral pose (the default)
     for i in ok[[0, -1]]:
         bpy_clean.context.scene.frame_set(int(i) + 1)
         np.testing.assert_allclose(world_rotation(bpy_clean, rig, "head"), rot.head_to_blender(H[i]), atol=1e-4)
+    # --head-frame camera: the rotation to the camera, as tracked
+    cam = tmp_path / "cam.blend"
+    assert cli([a if a != str(out) else str(cam) for a in args] + ["--head-frame", "camera"]) == 0
+    bpy_clean.ops.wm.open_mainfile(filepath=str(cam))
+    rig = bpy_clean.data.objects["facecore_rig"]
+    Hc = rot.camera_to_head_rotation(track.quaternion)
+    for i in ok[[0, -1]]:
+        bpy_clean.context.scene.frame_set(int(i) + 1)
+        np.testing.assert_allclose(world_rotation(bpy_clean, rig, "head"), rot.head_to_blender(Hc[i]), atol=1e-4)
 
 
 # -- issue 13: right on real rigs ----------------------------------------------------------------------

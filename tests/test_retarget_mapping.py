@@ -107,6 +107,32 @@ def test_neutral_removes_a_camera_offset():
     np.testing.assert_allclose(rot.quat_to_matrix(ev.head), W, atol=1e-9)
 
 
+
+def test_head_reference_removes_a_camera_offset_and_camera_frame_keeps_it():
+    """The performer's neutral head pose as a reference quaternion (what the FAP estimator measures): by default
+    the head gets W = Hn^T H back, the avatar resting where the performer rests; head_frame 'camera' keeps H."""
+    n = 30
+    clip = make_clip(n=n)
+    a = np.radians(-9.0)
+    yaw = np.radians(np.linspace(-20, 30, n))
+    W = rot.euler_to_head_rotation(np.zeros(n), yaw, np.zeros(n))
+    Hn = rot.euler_to_head_rotation(np.full(1, a), np.zeros(1), np.full(1, np.radians(4.0)))[0]
+    H = Hn @ W
+    q_cam = rot.matrix_to_quat(rot.R0_FRONTAL @ H)
+    q_ref = rot.matrix_to_quat(rot.R0_FRONTAL @ Hn)
+    m = M.preset("fap", RANGES)
+    ev = m.evaluate(clip, RANGES, head_quaternion=q_cam, head_reference=q_ref)
+    np.testing.assert_allclose(rot.quat_to_matrix(ev.head), W, atol=1e-9)
+    cam = m.evaluate(clip, RANGES, head_quaternion=q_cam, head_reference=q_ref,
+                     options=M.Options(head_frame="camera"))
+    np.testing.assert_allclose(rot.quat_to_matrix(cam.head), H, atol=1e-9)
+    # a neutral range given by the user takes precedence over the reference
+    user = m.evaluate(clip, RANGES, head_quaternion=q_cam, head_reference=q_ref, options=M.Options(neutral=(5, 5)))
+    np.testing.assert_allclose(rot.quat_to_matrix(user.head), W[5].T @ W, atol=1e-9)
+    with pytest.raises(M.MappingError, match="head frame"):
+        m.evaluate(clip, RANGES, head_quaternion=q_cam, options=M.Options(head_frame="world"))
+
+
 def test_arkit_preset_resolves_spellings():
     clip = make_clip(arkit=True)
     ev = M.preset("arkit").evaluate(clip)
@@ -236,6 +262,10 @@ def test_track_input_gives_the_avatar_the_arkit_weights_facecore_fap_writes(samp
     want = np.asarray(doc["weights"], dtype=np.float64)
     np.testing.assert_allclose(np.nan_to_num(clip.arkit), want, atol=1e-5)
     # the tracker's raw coefficients differ (no neutral, the MakeHuman-only units left out)
+    # the head is taken relative to the neutral the estimator measured (the same frames as the FAPs' neutral)
+    from facecore.fap import estimate
+    _, rep = estimate.estimate(info.track)
+    np.testing.assert_allclose(info.head_reference, rep.neutral.quaternion)
     raw = inputs.clip_from_track_basic(info.track)
     j = raw.arkit_names.index("jawOpen")
     assert np.nanmax(np.abs(raw.arkit[:, j] - want[:, doc["names"].index("jawOpen")])) > 0.05

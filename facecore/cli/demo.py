@@ -130,7 +130,7 @@ def run(args) -> int:
         truth = json.loads(truth_path.read_text())
     if args.use_truth and truth is None:
         raise UserError("--use-truth needs the default clip (it has ground truth)")
-    ledger = {"video": str(video), "produced": [], "missing": [], "stand_ins": []}
+    ledger = {"video": str(video), "produced": [], "missing": [], "stand_ins": [], "notes": []}
     t_all = time.perf_counter()
 
     from facecore.track.trackfile import Track, TrackFileError
@@ -170,12 +170,13 @@ def run(args) -> int:
     from facecore.retarget import inputs
 
     info = inputs.load(track_path)
-    for note in info.notes:
-        ledger["missing"].append(note)
+    ledger["notes"].extend(info.notes)
     has_faps = bool(info.clip.mask[:, [k for k in range(68) if k not in (47, 48, 49)]].any())
     if has_faps:
         fap_path = fapfile.write_fap(info.clip, out_dir / "clip.fap")
         ledger["produced"].append(f"FAPs: {fap_path} ({info.clip.n_frames} frames)")
+    else:
+        ledger["missing"].append("FAPs: the estimator gave none (see the notes)")
 
     # avatar + retarget
     from facecore_blender import headless  # the Blender gateway (imports bpy; facecore itself never does)
@@ -207,6 +208,8 @@ def run(args) -> int:
         print(f"  ~ STAND-IN: {s}")
     for m in ledger["missing"]:
         print(f"  - MISSING: {m}")
+    for n in ledger["notes"]:
+        print(f"  note: {n}")
     if "accuracy_vs_ground_truth" in ledger:
         print(f"  tracking vs ground truth: {json.dumps(ledger['accuracy_vs_ground_truth'])}")
     print(f"  summary: {out_dir / 'demo.json'} ({ledger['seconds']} s)")

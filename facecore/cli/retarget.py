@@ -47,6 +47,9 @@ def add_apply_options(p):
     p.add_argument("--start", type=int, default=1,
                    help="scene frame of the first applied frame (default 1); keys land on whole frames: the "
                         "output's scene fps is set to the clip's and its frame range to the applied frames")
+    p.add_argument("--head-frame", choices=("neutral", "camera"), default="neutral",
+                   help="head rotation of a video/TRACK.npz input: relative to the performer's neutral pose (default; "
+                        "the avatar rests where the performer rests, as MPEG-4 FAPs 48-50 are) or to the camera")
     p.add_argument("--translation", type=float, default=0.0, metavar="SCALE",
                    help="also move the head by the tracked translation times SCALE (default 0 = rotation only)")
 
@@ -63,7 +66,7 @@ def options_from_args(args):
         raise UserError(f"--translation must be >= 0, got {args.translation}")
     return Options(gain=args.gain, smoothing=args.smoothing, translation=args.translation,
                    neutral=tuple(args.neutral) if args.neutral else None,
-                   frame_range=tuple(args.frames) if args.frames else None)
+                   frame_range=tuple(args.frames) if args.frames else None, head_frame=args.head_frame)
 
 
 def run_tracker(cmd: list[str]) -> tuple[int, str]:

@@ -3,7 +3,8 @@ track, its head quaternions.
 
 * ``CLIP.fap`` / ``.csv`` / ``.json``: read with ``facecore.fap.fapfile.read``; head rotation from FAPs 48-50.
 * ``TRACK.npz``: ``facecore.track.trackfile.Track``. Its head rotation is the track's quaternion (camera
-  frame, converted by ``mapping``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
+  frame, converted by ``mapping``, by default relative to the neutral head pose the FAP estimator measured,
+  ``InputInfo.head_reference``); FAPs 48-50 come from ``rotation_deg``. The low-level FAPs come from
   the FAP stage's estimator (``facecore.fap.estimate.estimate``, which needs ``facecore.fdt``) and the ARKit
   weights from those FAPs (``facecore.fap.arkit``), as ``facecore fap --arkit`` writes them. Without the
   estimator the clip carries only head FAPs and the track's own expression coefficients of the ARKit units
@@ -35,6 +36,7 @@ class InputInfo:
     kind: str  # "clip", "track", "video"
     clip: object  # FapClip
     head_quaternion: np.ndarray | None = None  # (F, 4) camera-frame track quaternions, or None
+    head_reference: np.ndarray | None = None  # (4,) camera-frame quaternion of the neutral head pose, or None
     track: object | None = None
     notes: list = field(default_factory=list)
 
@@ -93,9 +95,10 @@ def clip_from_track_basic(track, name: str = ""):
 
 
 def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[int, int] | None = None):
-    """``FapClip`` for a ``Track``: the FAP estimator's with ARKit weights from its FAPs (what ``facecore fap
-    --arkit`` writes) when available, else ``clip_from_track_basic``. ``neutral``: input frame range
-    (inclusive) the estimator measures the neutral face on (default: its own choice)."""
+    """``(FapClip, head reference)`` for a ``Track``: the FAP estimator's clip with ARKit weights from its FAPs
+    (what ``facecore fap --arkit`` writes) and the (4,) camera-frame quaternion of the neutral it measured, when
+    available; else ``(clip_from_track_basic, None)``. ``neutral``: input frame range (inclusive) the estimator
+    measures the neutral face on (default: its own choice)."""
     notes = notes if notes is not None else []
     basic = clip_from_track_basic(track, name=Path(path).stem if path else "")
     try:
@@ -103,7 +106,7 @@ def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[
     except ImportError as exc:
         notes.append(f"FAP estimation is not available ({exc}); the clip carries head rotation and ARKit "
                      "weights only")
-        return basic
+        return basic, None
     try:
         opts = est.EstimateOptions(arkit=True)
         if neutral is not None:
@@ -112,8 +115,12 @@ def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[
     except (ValueError, RuntimeError, ImportError, OSError) as exc:
         notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and the track's ARKit "
                      "coefficients only")
-        return basic
-    return clip
+        return basic, None
+    q = np.asarray(_report.neutral.quaternion, dtype=np.float64)
+    f = np.asarray(track.frame)[_report.neutral.frames]
+    notes.append(f"head rotation relative to the performer's neutral pose (frames {int(f.min())}..{int(f.max())}; "
+                 "head frame 'camera' keeps the rotation to the camera)")
+    return clip, (q if np.isfinite(q).all() else None)
 
 
 def load(path, track_video=None, neutral: tuple[int, int] | None = None) -> InputInfo:
@@ -153,15 +160,15 @@ def load(path, track_video=None, neutral: tuple[int, int] | None = None) -> Inpu
             raise InputError(f"{p}: the track has no frames")
         if track.faces_warning():
             notes.append(track.faces_warning())
-        clip = from_track(track, str(p), notes, neutral)
+        clip, ref = from_track(track, str(p), notes, neutral)
         return InputInfo(str(p), kind, clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
-                         track=track, notes=notes)
+                         head_reference=ref, track=track, notes=notes)
     if track_video is None:
         raise InputError(f"{p}: tracking a video is not available in this build (facecore.track); "
                          "give a TRACK.npz or a .fap clip")
     track = track_video(p)
     if track.faces_warning():
         notes.append(track.faces_warning())
-    clip = from_track(track, str(p), notes, neutral)
+    clip, ref = from_track(track, str(p), notes, neutral)
     return InputInfo(str(p), "video", clip, head_quaternion=np.asarray(track.quaternion, dtype=np.float64),
-                     track=track, notes=notes)
+                     head_reference=ref, track=track, notes=notes)

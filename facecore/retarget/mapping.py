@@ -134,6 +134,10 @@ class Options:
     * ``frame_range``: ``(first, last)`` clip frame numbers (inclusive) to evaluate; None = all.
     * ``translation``: scale of the head *translation* (0 = off, 1 = the performer's motion 1:1), taken
       from the track relative to the neutral frames' mean (else the first tracked frame).
+    * ``head_frame``: for track quaternions without a ``neutral`` range, ``"neutral"`` (default) takes the
+      head rotation relative to the performer's neutral head pose ``head_reference`` given to ``evaluate``
+      (the FAP estimator's neutral: the avatar rests where the performer rests, as FAPs 48-50 do);
+      ``"camera"`` keeps the rotation to the camera.
     """
 
     gain: float = 1.0
@@ -141,6 +145,7 @@ class Options:
     neutral: tuple[int, int] | None = None
     frame_range: tuple[int, int] | None = None
     translation: float = 0.0
+    head_frame: str = "neutral"
 
 
 @dataclass
@@ -188,18 +193,24 @@ class Mapping:
 
     def evaluate(self, clip, ranges: dict[int, tuple[float, float]] | None = None,
                  head_quaternion: np.ndarray | None = None, options: Options | None = None,
-                 head_translation: np.ndarray | None = None) -> Evaluation:
+                 head_translation: np.ndarray | None = None,
+                 head_reference: np.ndarray | None = None) -> Evaluation:
         """Evaluate every channel on ``clip`` (a ``FapClip``).
 
         ``ranges``: FAP number -> (lower, upper) FDT range in FAP units, needed by ``fap.*`` sources.
         ``head_quaternion``: optional (F, 4) track quaternions (camera frame, ``X_cam = R X_head + T``),
         aligned with ``clip.frames``; used for the head rotation instead of FAPs 48-50 when given.
+        ``head_reference``: optional (4,) camera-frame quaternion of the performer's neutral head pose; the
+        head rotation is taken relative to it (``W = Hn^T H``) when ``options.head_frame`` is ``"neutral"``
+        and no ``options.neutral`` range is given.
         ``head_translation``: optional (F, 3) track translations T (mm, camera frame), used when
         ``options.translation > 0``: ``Evaluation.head_offset`` = the displacement from the neutral (or
         first tracked) position in the avatar frame, metres: camera (x right, y down, z away) ->
         avatar (+X = its left = the camera's right, +Z up, +Y backwards = away from the camera).
         """
         opts = options or Options()
+        if opts.head_frame not in ("neutral", "camera"):
+            raise MappingError(f"{self._label()}: head frame {opts.head_frame!r} is not 'neutral' or 'camera'")
         n = clip.n_frames
         sel = np.ones(n, dtype=bool)
         if opts.frame_range is not None:
@@ -254,7 +265,8 @@ class Mapping:
             raise MappingError(next(iter(unavailable.values())))
         head = None
         if self.head.target != "none":
-            h = self._head_rotation(clip, head_quaternion, sigma, neutral)
+            ref = head_reference if opts.head_frame == "neutral" and neutral is None else None
+            h = self._head_rotation(clip, head_quaternion, sigma, neutral, ref)
             if h is not None:
                 head = rot.make_continuous(h[sel])
         offset = None
@@ -265,14 +277,19 @@ class Mapping:
                           head_spec=self.head, clamps=clamps, missing_sources=sorted(unavailable),
                           head_offset=offset)
 
-    def _head_rotation(self, clip, head_quaternion, sigma, neutral):
-        """(F, 4) head-frame quaternions, or None when the clip has no head rotation at all."""
+    def _head_rotation(self, clip, head_quaternion, sigma, neutral, reference=None):
+        """(F, 4) head-frame quaternions, or None when the clip has no head rotation at all. ``reference``:
+        (4,) camera-frame quaternion the track's rotations are taken relative to (``Hn^T H``), or None."""
         if head_quaternion is not None:
             hq = np.asarray(head_quaternion, dtype=np.float64)
             if hq.shape != (clip.n_frames, 4):
                 raise MappingError(f"{self._label()}: head quaternions {hq.shape} do not match the clip's "
                                    f"{clip.n_frames} frames")
             mats = rot.camera_to_head_rotation(hq)
+            if reference is not None:
+                hn = rot.camera_to_head_rotation(np.asarray(reference, dtype=np.float64)[None])[0]
+                if np.isfinite(hn).all():
+                    mats = hn.T @ mats
         else:
             idx = [k - 1 for k in HEAD_FAPS]
             present = clip.mask[:, idx]
