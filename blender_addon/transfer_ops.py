@@ -129,10 +129,11 @@ def find_landmarks(scene, ob, V, T, work_dir=None):
                 if X is not None:
                     break
         if X is None:
+            n_dirs = len({tuple(np.round(v.forward, 6)) for v in views})
             raise L.LandmarkError(f"{ob.name}: facecore's face detector found no face on renders of the mesh "
-                                  f"from {len(views)} directions (the 6 axes and the {len(L.OBLIQUE_VIEWS)} "
-                                  f"between them), each turned in {L.TURN_STEP_DEG} deg steps (give the landmarks "
-                                  "as a JSON of 68 points)")
+                                  f"from {n_dirs} directions (the 6 axes and the {len(L.OBLIQUE_VIEWS)} between "
+                                  f"them), each turned in {L.TURN_STEP_DEG} deg steps (give the landmarks as a "
+                                  "JSON of 68 points)")
         for k in range(3):  # a face seen obliquely: again straight along the forward axis its points give
             straight = L.facing_view(V, X, v, _model(), RENDER_PX, RENDER_PX)
             if straight is None:
