@@ -100,8 +100,9 @@ _POSE = ("head pitch bias against MediaPipe (issue 12 item 2): from dlib's point
          "placed higher cannot be told apart, so the mean head's nose proportions set the absolute pitch, and dlib's "
          "points sit elsewhere on a real face than MediaPipe's; dlib+PnP on MediaPipe's own canonical face is "
          "biased the same way on cap12 and cap13 (bench/pitch_subsets.py)")
-_BLINK = ("blinks do not follow the eyelids: the landmark cascade closes the lids only part way and the fitted "
-          "lids follow the cascade only in part (issue 12 item 3)")
+_BLINK = ("cap12's blinks come out smaller than MediaPipe's: the landmark cascade closes the lids only part way at a "
+          "blink, and with the 'rest' neutral the open lids read 0 where MediaPipe rises while the performer looks "
+          "down (issue 12 item 3)")
 _SMILE = ("cap13: the tracked smile goes into units that part the lips (mh:mouth-part-later, mouthUpperUp, "
           "mouthLowerDown) more than into the corners, so the FAPs and the ARKit map read lips apart, not a smile "
           "(item 3)")
@@ -113,17 +114,11 @@ KNOWN_FAILING = {
     **{(c, "pose_offset"): _POSE for c in fidelity.CLIPS},
     **{(c, "pose_after"): _AFTER for c in fidelity.CLIPS},
     ("cap13", "r_pitch"): _PITCHR, ("carphone", "r_pitch"): _PITCHR,
-    **{(c, m): _BLINK for c in fidelity.CLIPS for m in ("r_eyeBlinkLeft", "r_eyeBlinkRight")
-       if (c, m) != ("carphone", "r_eyeBlinkLeft")},
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
-    ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("carphone", "slope_eyeBlinkLeft"): _BLINK,
-    ("cap12", "slope_eyeBlinkRight"): _BLINK,
-    **{("cap13", m): "with the 'rest' neutral facecore's open lids read 0 where MediaPipe rests at ~0.1, and the "
-                     "cascade closes the lids about half way at a blink peak: the slope drops below 0.7 (item 3)"
-       for m in ("slope_eyeBlinkLeft", "slope_eyeBlinkRight")},
-    ("cap13", "lag_blink_dl"): "blink onsets cannot be timed reliably while facecore's blink does not follow the "
-                               "lids (item 3)",
+    ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("cap12", "slope_eyeBlinkRight"): _BLINK,
+    ("carphone", "slope_eyeBlinkLeft"): "MediaPipe reads a small blink where the eye is shut in the picture and "
+                                        "facecore closes it (frame 113, head rolled): the slope goes above 1.4 (item 3)",
     ("carphone", "lag_yaw_dl"): "yaw onsets lag per-frame dlib+PnP on the small carphone clip, not MediaPipe (item 4)",
 }
 

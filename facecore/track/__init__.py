@@ -27,6 +27,7 @@ Estimation
     ``ransac``      robust initial pose: random 4-point POSIT hypotheses and candidates, truncated-rho score
     ``fit``         hierarchical fit of one frame: pose given shape, shape given pose, iterated
     ``shape``       shape given pose: the linear system and its robust, progressively rejecting solution
+    ``lids``        each eye's opening re-solved from the gap of its own lid landmarks, after the fit
     ``priors``      per-unit expression priors from what a monocular camera can observe
     ``identity``    identity over several frames (constant memory)
     ``lmoffset``    per-performer landmark offsets, estimated after the identity is fixed

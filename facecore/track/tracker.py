@@ -15,6 +15,8 @@ Per tracked frame (thesis method):
    (``facecore.track.silhouette``, ``facecore.track.meshmap``).
 5. **Hierarchical fit** of pose and expression on all correspondences (``facecore.track.fit``); identity is
    fitted at initialisation and refined over the next good frames, then held.
+   The reported expression then has each eye's blink/wide units re-solved to the gap of its own lid landmarks
+   (``facecore.track.lids``; the tracking state keeps the fit's).
 6. **Confidence** ``w = exp(-mean rho)``, scaled down by a poor interest/silhouette match rate and zero on a
    blank picture or a flip (``facecore.track.confidence``); new corners are detected on the face for the next frame.
 7. **Landmark offsets** of the performer (``facecore.track.lmoffset``), over the ``offset_frames`` good frames
@@ -52,6 +54,7 @@ from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit
 from .identity import IdentityAccumulator
 from .interest import face_corners, match_lk
 from .keyframes import Keyframe, KeyframeStore
+from .lids import LidStage
 from .lmoffset import LandmarkOffsets
 from .meshmap import render
 from .pose import matrix_to_euler, matrix_to_quat
@@ -193,6 +196,7 @@ class Tracker:
         self.detector = detector if detector is not None else _default_detector()
         self.rng = np.random.default_rng(self.cfg.seed)
         self.inner = SurfacePoints(model.lm_tri[17:], model.lm_bary[17:])
+        self.lids = LidStage(model, SurfacePoints(model.lm_tri, model.lm_bary))
         face_tri = ~model.artificial[model.triangles].any(axis=1)
         self.face_triangles = face_tri
         self.keyframes = KeyframeStore()
@@ -317,12 +321,13 @@ class Tracker:
                            self.camera.focal_px, self.identity.copy(), nan(self.model.k_exp, np.nan),
                            nan((68, 2), np.nan), timings=timings)
 
-    def _result(self, index, time, status, conf, V, counts, debug) -> FrameResult:
+    def _result(self, index, time, status, conf, V, counts, debug, a_report=None) -> FrameResult:
         if status == "reinit":
             self.smoother.reset()
-        # reported: the smoothed pose and expression and the landmarks projected from them (the tracking state
-        # self.R, self.T, self.a_exp stays unfiltered)
-        R, T, a_exp = self.smoother(time, self.R, self.T, self.a_exp)
+        # reported: the smoothed pose and expression (``a_report``: the expression to report instead of the
+        # tracking state's, e.g. with the lid stage's lids) and the landmarks projected from them (the tracking
+        # state self.R, self.T, self.a_exp stays unfiltered)
+        R, T, a_exp = self.smoother(time, self.R, self.T, self.a_exp if a_report is None else a_report)
         V = self._shape(a_exp)
         pts = self._landmark_points(V, R, T, offsets=self.cfg.landmark_offsets)
         lm = self._project(pts, V, R, T)
@@ -502,6 +507,9 @@ class Tracker:
         except (ValueError, np.linalg.LinAlgError):
             self._reset_tracking()
             return self._lost(index, time, timings)
+        # 5b. each eye's opening from its own lid landmarks (facecore.track.lids): reported, not fed back
+        a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera,
+                                   self.lids.relocate(self.predictor, gray, lm), inside)
         timings["fit"] = _time.perf_counter() - t
         # 6. confidence (facecore.track.confidence): the fit's, scaled by the image support, zero on a textureless
         # picture or a flip
@@ -544,7 +552,7 @@ class Tracker:
                 self.lm_offset = self.lm_acc.solve()
         # 6. new interest points for the next frame
         self._new_interest(gray, V, index, conf if status == "ok" else 0.0, timings)
-        return self._result(index, time, status, conf, V, counts, debug)
+        return self._result(index, time, status, conf, V, counts, debug, a_report)
 
     def _new_interest(self, gray, V, index, conf, timings):
         t = _time.perf_counter()

@@ -1,0 +1,80 @@
+"""The lid stage (facecore.track.lids) on projections of the head model with known lid units."""
+
+import numpy as np
+import pytest
+
+from facecore import model as hm
+from facecore.track.camera import Camera
+from facecore.track.deformable import DeformableModel, SurfacePoints
+from facecore.track.lids import EYES, UNITS, LidStage
+from facecore.track.pose import euler_to_matrix
+
+
+@pytest.fixture(scope="module")
+def setup():
+    dm = DeformableModel.from_head_model(hm.load(resolution="tracking"))
+    pts = SurfacePoints(dm.lm_tri, dm.lm_bary)
+    cam = Camera.for_image(640, 480, focal_px=600.0)
+    return dm, pts, LidStage(dm, pts), cam
+
+
+def _observe(dm, pts, cam, a, R, T):
+    return cam.project_head(R, T, pts.eval(dm.shape(a_exp=a)))
+
+
+def _k(dm, name):
+    return dm.exp_names.index(name)
+
+
+@pytest.mark.parametrize("angles,blink,wide", [((0, 0, 0), (0.7, 0.0), (0.0, 0.0)),
+                                               ((8, -20, 5), (0.3, 0.9), (0.0, 0.0)),
+                                               ((-6, 15, -4), (0.0, 0.0), (0.5, 0.2))])
+def test_lid_units_are_recovered_from_the_lid_gap(setup, angles, blink, wide):
+    dm, pts, stage, cam = setup
+    R, T = euler_to_matrix(np.array(angles, float)), np.array([10.0, -5.0, 550.0])
+    truth = np.zeros(dm.k_exp)
+    truth[_k(dm, "jawOpen")] = 0.4  # other units held as given
+    truth[_k(dm, "browInnerUp")] = 0.3
+    for e, (kb, kw) in enumerate(UNITS):
+        truth[_k(dm, kb)], truth[_k(dm, kw)] = blink[e], wide[e]
+    uv = _observe(dm, pts, cam, truth, R, T)
+    start = truth.copy()
+    for kb, kw in UNITS:  # the fit's lids: wrong both ways
+        start[_k(dm, kb)], start[_k(dm, kw)] = 0.1, 0.1
+    out = stage.solve(start, dm.neutral(), R, T, cam, uv, np.ones(68, bool))
+    for e, (kb, kw) in enumerate(UNITS):
+        assert out[_k(dm, kb)] == pytest.approx(blink[e], abs=0.03), (kb, out[_k(dm, kb)])
+        assert out[_k(dm, kw)] == pytest.approx(wide[e], abs=0.03), (kw, out[_k(dm, kw)])
+    lid_units = {_k(dm, n) for pair in UNITS for n in pair}
+    others = [k for k in range(dm.k_exp) if k not in lid_units]
+    assert np.array_equal(out[others], start[others])
+
+
+def test_a_shift_of_the_whole_eye_does_not_change_its_opening(setup):
+    # the gap is a difference of two points of one eye: an eye located a few pixels off (pose, brows) reads the same
+    dm, pts, stage, cam = setup
+    R, T = euler_to_matrix(np.array([5.0, 10.0, 0.0])), np.array([0.0, 0.0, 600.0])
+    truth = np.zeros(dm.k_exp)
+    truth[_k(dm, "eyeBlinkLeft")] = 0.6
+    uv = _observe(dm, pts, cam, truth, R, T)
+    a = stage.solve(np.zeros(dm.k_exp), dm.neutral(), R, T, cam, uv, np.ones(68, bool))
+    for (c0, c1), _ in EYES:
+        uv[c0:c1 + 3] += np.array([2.5, -3.0])  # all six points of each eye
+    b = stage.solve(np.zeros(dm.k_exp), dm.neutral(), R, T, cam, uv, np.ones(68, bool))
+    assert a[_k(dm, "eyeBlinkLeft")] == pytest.approx(0.6, abs=0.03)
+    np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_an_eye_with_a_point_outside_the_picture_keeps_the_fit(setup):
+    dm, pts, stage, cam = setup
+    R, T = euler_to_matrix(np.zeros(3)), np.array([0.0, 0.0, 600.0])
+    truth = np.zeros(dm.k_exp)
+    truth[_k(dm, "eyeBlinkRight")] = truth[_k(dm, "eyeBlinkLeft")] = 0.8
+    uv = _observe(dm, pts, cam, truth, R, T)
+    valid = np.ones(68, bool)
+    valid[38] = False  # an upper lid point of dlib's 36-41 eye (the face's right)
+    start = np.zeros(dm.k_exp)
+    start[_k(dm, "eyeBlinkRight")] = 0.25
+    out = stage.solve(start, dm.neutral(), R, T, cam, uv, valid)
+    assert out[_k(dm, "eyeBlinkRight")] == 0.25
+    assert out[_k(dm, "eyeBlinkLeft")] == pytest.approx(0.8, abs=0.03)
