@@ -9,6 +9,10 @@ fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: o
 < 0) re-solved and every other coefficient held. A gap is a difference of two points of one eye, so a pose or
 brow error that moves the whole eye does not enter it.
 
+The lid landmarks are the cascade's run a second time, started from its own result (:meth:`LidStage.relocate`):
+started from its mean shape it leaves the lids part way towards the mean opening. The tracker reports the
+re-solved lids; its own state keeps the fit's, so nothing else in the frame or the next one changes.
+
 The model's gap is linear in each unit up to the projection, which is nearly affine over a lid's travel; it is
 evaluated at 0 and 1 of each unit and interpolated. Units: pixels; model points mm, head frame.
 """
@@ -38,7 +42,6 @@ class LidStage:
         rows = [np.array([i for pair in pairs for i in pair]) for _, pairs in EYES]
         self.points = [points.subset(r) for r in rows]
         self.basis = [p.basis(model.exp_basis) for p in self.points]  # (4, K, 3)
-        self.model = model
 
     @staticmethod
     def relocate(predictor, gray: np.ndarray, lm: np.ndarray) -> np.ndarray:
