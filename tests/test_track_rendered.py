@@ -54,7 +54,7 @@ def runs():
         est, exp, names = C.track_clip(clip)
         base = C.pnp_baseline(clip)
         out[seed] = dict(clip=clip, err=C.rotation_errors(est, clip.rot_deg),
-                         err_pnp=C.rotation_errors(base, clip.rot_deg), est=est,
+                         err_pnp=C.rotation_errors(base, clip.rot_deg), est=est, exp=exp, names=names,
                          corr=C.expression_correlations(exp, names, clip.arkit),
                          fap=fap_truth.correlations(exp, names, clip.arkit))
         e = out[seed]
@@ -103,6 +103,23 @@ def test_rendered_clips_fap_trajectories(runs):
         assert min(f["raise_l_cornerlip_o"], f["raise_r_cornerlip_o"]) > 0.5, f"seed {seed}: {f}"
         # the blink: both upper eyelids close (FAPs 19/20)
         assert min(f["close_t_l_eyelid"], f["close_t_r_eyelid"]) > 0.7, f"seed {seed}: {f}"
+
+
+def test_rendered_clips_blinks_follow_each_eye(runs):
+    # the tracked blink of each eye against the rendered one (the lid stage, facecore.track.lids)
+    for seed, e in runs.items():
+        for n in ("eyeBlinkLeft", "eyeBlinkRight"):
+            assert e["corr"][n] > 0.9, f"seed {seed}: {n} r {e['corr'][n]:.2f}"
+
+
+@pytest.mark.xfail(strict=False, reason="issue 12 item 3: a rendered closed eye (blink 1) is tracked about half closed: "
+                                        "the landmark cascade closes the lids only part way at a blink")
+def test_rendered_clips_closed_eye_reaches_08(runs):
+    for seed, e in runs.items():
+        for n in ("eyeBlinkLeft", "eyeBlinkRight"):
+            closed = e["clip"].arkit[n] >= 0.99
+            assert closed.any(), f"seed {seed}: the clip never closes {n}"
+            assert np.nanmax(e["exp"][closed, e["names"].index(n)]) >= 0.8, f"seed {seed}: {n}"
 
 
 @pytest.mark.xfail(strict=False, reason="issue 12 item 6: seed 202 above p95 5 deg (pitch offset and a pitch gain below "
