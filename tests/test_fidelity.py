@@ -87,6 +87,22 @@ def test_pitch_subsets_pnp_recovers_a_known_pose():
         np.testing.assert_allclose(fidelity.euler(H[None])[0], [-15.0, 10.0, 3.0], atol=1e-4)
 
 
+def test_mouth_chain_measures_width_lift_and_inner_lips():
+    """bench/mouth_chain.py's per-frame mouth figures on points with known answers."""
+    import mouth_chain
+
+    P = np.zeros((2, 68, 2))
+    P[:, 36], P[:, 45] = (100.0, 100.0), (200.0, 100.0)
+    P[:, 48], P[:, 54] = (120.0, 180.0), (180.0, 180.0)  # 60 px wide
+    P[:, 60], P[:, 64] = (126.0, 181.0), (174.0, 181.0)  # 48 px: inner/outer 0.8
+    P[:, 62], P[:, 66] = (150.0, 182.0), (150.0, 188.0)  # lip middle at y 185: corners 5 px above it
+    P[1, 54] = (190.0, 170.0)  # the left corner out 10 px and up 10 px
+    w, lift, io = mouth_chain.measure(P, np.array([100.0, 50.0]))
+    np.testing.assert_allclose(w, [0.6, np.hypot(70.0, 10.0) / 50.0])
+    np.testing.assert_allclose(lift, [0.05, 10.0 / 50.0])
+    np.testing.assert_allclose(io[0], 0.8)
+
+
 # ---------------------------------------------------------------------------------------------- real clips
 PEERS_MISSING = not fidelity.PEERS_PY.exists()
 needs_peers = pytest.mark.skipif(PEERS_MISSING, reason=f"{fidelity.PEERS_PY} missing: run `make peers` "

@@ -1,0 +1,107 @@
+"""Where the mouth-corner motion of a smile is lost between the landmarks and the tracked face (issue 12 item 3).
+
+A diagnostic, from the cached peers (``bench/fidelity.py``)::
+
+    .venv/bin/python bench/mouth_chain.py [--clips cap12,cap13]
+
+Tracks each clip with the defaults (``TrackerConfig(debug=True)``: no track cache) and compares, per frame, four
+sets of 68 points: dlib's per-frame detection (the peer), the tracker's own landmark cascade (its semantic
+features, ``FrameResult.debug["semantic"]``), the tracked landmarks (``FrameResult.landmarks``: the fitted model,
+smoothed, with the performer's landmark offsets) and the fitted identity at zero expression projected at the
+tracked pose (what the expression has to move). Frames are split by MediaPipe's smile (mean of mouthSmileLeft/Right):
+"smile" = above its 90th percentile, "rest" = below its 30th. Per set it prints the mouth width ``|p54 - p48|``
+and the corner lift (the corners above the mid-point of the inner lip points 62/66), both in units of dlib's
+outer-eye-corner distance ``|p45 - p36|`` of the same frame, at rest, at the smile and the difference, the Pearson r
+of the width with MediaPipe's smile, and the inner/outer lip width ratio ``|p64 - p60| / |p54 - p48|`` at rest.
+Frames: those where the tracker is usable (confidence >= ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68
+points, and both peers found the face. Peers are measured against, never fitted to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import fidelity  # noqa: E402
+
+
+def run_tracker(path: Path):
+    """Per frame: (index, confidence, cascade (68, 2) or None, tracked (68, 2), zero-expression model (68, 2))."""
+    from facecore import video as fvideo
+    from facecore.track.deformable import SurfacePoints
+    from facecore.track.pose import quat_to_matrix
+    from facecore.track.tracker import Tracker, TrackerConfig
+
+    out = []
+    with fvideo.open(path) as clip:
+        tr = Tracker(*clip.size, config=TrackerConfig(debug=True))
+        pts = SurfacePoints(tr.model.lm_tri, tr.model.lm_bary)
+        for fr in clip.frames():
+            r = tr.process(fr)
+            if not np.isfinite(r.quaternion).all():
+                continue
+            sem = r.debug.get("semantic")
+            cascade = np.asarray(sem, float) if sem is not None and len(sem) == 68 else None
+            R = quat_to_matrix(r.quaternion)
+            zero = tr.camera.project_head(R, r.translation, pts.eval(tr.neutral))
+            out.append((r.index, r.confidence, cascade, np.asarray(r.landmarks, float), zero))
+    return out
+
+
+def measure(P: np.ndarray, iod: np.ndarray) -> tuple:
+    """(width, lift, inner/outer) per frame of (F, 68, 2) points; width and lift in units of ``iod`` (F,)."""
+    w = np.linalg.norm(P[:, 54] - P[:, 48], axis=1)
+    mid_y = 0.5 * (P[:, 62, 1] + P[:, 66, 1])
+    lift = mid_y - 0.5 * (P[:, 48, 1] + P[:, 54, 1])  # image y grows downwards: + = corners above the lip middle
+    return w / iod, lift / iod, np.linalg.norm(P[:, 64] - P[:, 60], axis=1) / w
+
+
+def chain(name: str) -> str:
+    path = fidelity.clip_path(name)
+    pe = fidelity.peers(path)
+    rows = [r for r in run_tracker(path) if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
+    fr = np.array([r[0] for r in rows], dtype=np.int64)
+    ok = pe["mp_ok"][fr].astype(bool) & pe["dlib_ok"][fr].astype(bool)
+    fr = fr[ok]
+    rows = [r for r, k in zip(rows, ok) if k]
+    mpn = [str(n) for n in pe["mp_blend_names"]]
+    smile = 0.5 * (pe["mp_blendshapes"][fr, mpn.index("mouthSmileLeft")]
+                   + pe["mp_blendshapes"][fr, mpn.index("mouthSmileRight")])
+    hi = smile > np.percentile(smile, 90)
+    lo = smile < np.percentile(smile, 30)
+    dl = pe["dlib_landmarks"][fr].astype(np.float64)
+    iod = np.linalg.norm(dl[:, 45] - dl[:, 36], axis=1)
+    sets = {"dlib (peer)": dl, "cascade": np.array([r[2] for r in rows]), "tracked": np.array([r[3] for r in rows]),
+            "zero expression": np.array([r[4] for r in rows])}
+    lines = [f"{name}: {len(fr)} frames, MediaPipe smile p90 {np.percentile(smile, 90):.2f} ({hi.sum()} smile, "
+             f"{lo.sum()} rest frames); widths and lifts in dlib outer-eye distances",
+             f"  {'points':16s} {'width rest':>10s} {'smile':>7s} {'change':>7s} {'r smile':>8s} | "
+             f"{'lift rest':>9s} {'smile':>7s} {'change':>7s} | inner/outer rest"]
+    for k, P in sets.items():
+        w, lift, io = measure(P, iod)
+        lines.append(f"  {k:16s} {w[lo].mean():10.3f} {w[hi].mean():7.3f} {w[hi].mean() - w[lo].mean():+7.3f} "
+                     f"{fidelity.pearson(w, smile):8.2f} | {lift[lo].mean():+9.3f} {lift[hi].mean():+7.3f} "
+                     f"{lift[hi].mean() - lift[lo].mean():+7.3f} | {io[lo].mean():.3f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="mouth width and corner lift: dlib, the cascade, the tracked face")
+    ap.add_argument("--clips", default="cap12,cap13", help="comma-separated sample names or videos (%(default)s)")
+    a = ap.parse_args(argv)
+    try:
+        for name in [c for c in a.clips.split(",") if c]:
+            print(chain(name), flush=True)
+    except (RuntimeError, ValueError, OSError) as exc:
+        print(f"mouth_chain: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
