@@ -119,9 +119,10 @@ _POSE = ("head pitch bias against MediaPipe (issue 12 item 2): from dlib's point
 _BLINK = ("cap12's blinks come out smaller than MediaPipe's: the landmark cascade closes the lids only part way at a "
           "blink, and with the 'rest' neutral the open lids read 0 where MediaPipe rises while the performer looks "
           "down (issue 12 item 3)")
-_SMILE = ("cap13: the tracked smile goes into units that part the lips (mh:mouth-part-later, mouthUpperUp, "
-          "mouthLowerDown) more than into the corners, so the FAPs and the ARKit map read lips apart, not a smile "
-          "(item 3)")
+_SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dlib does, the fitted mouth about half as "
+          "much: the model's zero-expression mouth is wider than real ones with its inner lip corners almost at the "
+          "outer ones, so the fit spends mouth units (pursing, pucker) on the resting mouth and the smile goes into "
+          "releasing them and into units that part the lips; bench/mouth_chain.py measures it (item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 _PITCHR = "pitch r below 0.9 (item 2)"
