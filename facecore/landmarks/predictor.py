@@ -20,10 +20,12 @@ The implementation evaluates all trees of a cascade at once: every split's pixel
 computed in one gather, the leaf of each complete tree is a table lookup on its split bits (packed
 into an integer with an exact float32 matrix product), and the leaf increments are added to the
 shape strictly one by one in tree order in float32 (pairwise summation would flip roundings and
-move points by pixels). The in-order sum uses SciPy's C++ CSR kernel ``csr_matvecs`` (the selected
-leaves are the unit-weight nonzeros of a sparse row, added in stored order); where that kernel is
-missing or fails the import-time exactness check, a NumPy reduction along axis 0 of a C-ordered
-(trees, 2P) stack is used (itself checked against ``np.add.accumulate``).
+move points by pixels). The in-order sum is a NumPy reduction along axis 0 of the C-ordered
+(trees, 2P) stack of the selected leaves (checked at import against ``np.add.accumulate``); where
+that check fails it uses SciPy's C++ CSR kernel ``csr_matvecs`` (the selected leaves are the
+unit-weight nonzeros of a sparse row, added in stored order; itself checked at import). For one
+face the gather-then-reduce is the faster of the two: the leaf tables are far larger than the CPU
+caches, and the gather's loads do not wait on each other.
 """
 
 from __future__ import annotations
@@ -389,7 +391,7 @@ class ShapePredictor:
 
     def _run(self, img: np.ndarray, colour: bool, b: np.ndarray, cur: np.ndarray) -> np.ndarray:
         """The cascade for K faces; ``cur`` (K, 2P) float32 normalised start shapes."""
-        if cur.shape[0] == 1 and _CSR_MATVECS is not None and self._lut_everywhere:
+        if cur.shape[0] == 1 and (_REDUCE_OK or _CSR_MATVECS is not None) and self._lut_everywhere:
             return self._run1(img, colour, b[0], cur[0])[None]
         H, W = img.shape[:2]
         K = cur.shape[0]
@@ -485,10 +487,18 @@ class ShapePredictor:
             bits = (fp[0] - fp[1]) > cas.thr_floor
             code = bits.reshape(cas.T, cas.S).astype(np.float32) @ cas.bitw
             rows = cas.leaf_base + cas.lut.take(code.astype(np.intp))
-            nxt = cur + cas.leaves[rows[0]]
-            _CSR_MATVECS(1, cas.leaves.shape[0], nxt.size, cas.ap[1], rows[1:],
-                         cas.ones[: cas.T - 1], cas.leaves_flat, nxt)
-            cur = nxt
+            if _REDUCE_OK:
+                # gather the selected leaves first, then add them in tree order: the row gather has all its
+                # loads independent (the leaf tables are far larger than the caches), unlike the kernel's
+                # load-add chain
+                stack = cas.leaves.take(rows, axis=0)  # (T, 2P) float32, C order
+                stack[0] += cur  # cur + leaf_0 (float addition is commutative)
+                cur = np.add.reduce(stack, axis=0)  # ((cur + leaf_0) + leaf_1) + ... in order
+            else:
+                nxt = cur + cas.leaves[rows[0]]
+                _CSR_MATVECS(1, cas.leaves.shape[0], nxt.size, cas.ap[1], rows[1:],
+                             cas.ones[: cas.T - 1], cas.leaves_flat, nxt)
+                cur = nxt
         return cur
 
     @staticmethod
