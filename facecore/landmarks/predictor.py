@@ -452,32 +452,24 @@ class ShapePredictor:
         arithmetic in the same order, so the same result bit for bit)."""
         H, W = img.shape[:2]
         flat = img.reshape(-1, 3) if colour else img.reshape(-1)
-        sx = float(box[2] - box[0])
-        sy = float(box[3] - box[1])
-        ox = float(box[0]) + 0.5
-        oy = float(box[1]) + 0.5
+        # both image axes at once, rows x and y: box scale, offset (+ 0.5 for floor(v + 0.5)), limits
+        scale = np.array([[float(box[2] - box[0])], [float(box[3] - box[1])]])
+        off = np.array([[float(box[0]) + 0.5], [float(box[1]) + 0.5]])
+        lim = np.array([[W], [H]], dtype=np.uintp)
         K4 = self._K4
         cur = np.array(cur, dtype=np.float32)
         for cas in self._cascades:
-            m00, m01, m10, m11 = (cur.astype(np.float64) @ K4).astype(np.float32)
-            px = m00 * cas.dx
-            px += m01 * cas.dy
-            py = m10 * cas.dx
-            py += m11 * cas.dy
-            a = cur.take(cas.anchor_xy)
-            px += a[0]
-            py += a[1]
-            qx = np.multiply(px, sx, dtype=np.float64)  # exact: float32 times an integer width
-            qx += ox
-            np.floor(qx, out=qx)
-            qy = np.multiply(py, sy, dtype=np.float64)
-            qy += oy
-            np.floor(qy, out=qy)
-            ix = qx.astype(np.intp)
-            iy = qy.astype(np.intp)
-            inside = (ix.view(np.uintp) < W) & (iy.view(np.uintp) < H)
-            idx = iy * W
-            idx += ix
+            M = (cur.astype(np.float64) @ K4).astype(np.float32).reshape(2, 2)  # [[m00, m01], [m10, m11]]
+            p = M[:, :1] * cas.dx  # (2, F): m00 dx + m01 dy, m10 dx + m11 dy (float32, in this order)
+            p += M[:, 1:] * cas.dy
+            p += cur.take(cas.anchor_xy)
+            q = np.multiply(p, scale)  # float64, exact: float32 times an integer width
+            q += off
+            np.floor(q, out=q)
+            qi = q.astype(np.intp)
+            inside = (qi.view(np.uintp) < lim).all(axis=0)
+            idx = qi[1] * W
+            idx += qi[0]
             idx *= inside
             if colour:
                 feat = (flat.take(idx, axis=0).astype(np.int32).sum(axis=1) // 3) * inside
