@@ -30,6 +30,7 @@ caches, and the gather's loads do not wait on each other.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -164,7 +165,7 @@ class _Cascade:
         d = int(round(np.log2(S + 1))) if S > 0 else 0
         self.depth = d
         if S > 0 and (1 << d) - 1 == S and S <= 16:
-            self.lut = _leaf_lut(d)
+            self.lut = _leaf_lut(d)  # one table per depth, shared by the cascades
             self.bitw = (2.0 ** np.arange(S)).astype(np.float32)
         else:
             self.bitw = None
@@ -178,6 +179,7 @@ class _Cascade:
                 np.ones(K * (self.T - 1), dtype=np.float32))
 
 
+@functools.lru_cache(maxsize=None)
 def _leaf_lut(depth: int) -> np.ndarray:
     """Leaf index for every pattern of the 2**depth - 1 split bits of a complete tree.
 
@@ -188,8 +190,9 @@ def _leaf_lut(depth: int) -> np.ndarray:
     for _ in range(depth):
         bit = (codes >> node) & 1
         node = 2 * node + 2 - bit
-    leaf = node - S
-    return leaf.astype(np.int32)
+    leaf = (node - S).astype(np.int32)
+    leaf.setflags(write=False)
+    return leaf
 
 
 def _as_intensity_image(image) -> tuple[np.ndarray, bool]:
