@@ -20,12 +20,13 @@ The implementation evaluates all trees of a cascade at once: every split's pixel
 computed in one gather, the leaf of each complete tree is a table lookup on its split bits (packed
 into an integer with an exact float32 matrix product), and the leaf increments are added to the
 shape strictly one by one in tree order in float32 (pairwise summation would flip roundings and
-move points by pixels). The in-order sum is a NumPy reduction along axis 0 of the C-ordered
-(trees, 2P) stack of the selected leaves (checked at import against ``np.add.accumulate``); where
-that check fails it uses SciPy's C++ CSR kernel ``csr_matvecs`` (the selected leaves are the
-unit-weight nonzeros of a sparse row, added in stored order; itself checked at import). For one
-face the gather-then-reduce is the faster of the two: the leaf tables are far larger than the CPU
-caches, and the gather's loads do not wait on each other.
+move points by pixels). Two in-order sums, each checked at import: a NumPy reduction along axis 0
+of the C-ordered (trees, 2P) stack of the selected leaves (against ``np.add.accumulate``), and
+SciPy's C++ CSR kernel ``csr_matvecs`` (the selected leaves are the unit-weight nonzeros of a
+sparse row, added in stored order). One face (the tracker's case) uses the gather-then-reduce: the
+leaf tables are far larger than the CPU caches and the gather's loads do not wait on each other,
+unlike the kernel's load-add chain. Several faces at once use the kernel (no (trees, K, 2P) stack);
+each falls back on the other where its check fails.
 """
 
 from __future__ import annotations
