@@ -291,10 +291,9 @@ class ArkitMapper:
         if key not in self._solvers:
             M = (self.A / self.span)[:, present].T  # (n_present, k)
             use = np.abs(M).max(axis=0) > 1e-9 if M.size else np.zeros(len(self.units), bool)
-            s = self._BoxLSQ(M[:, use], np.zeros(int(use.sum())), np.ones(int(use.sum())), ridge=self.ridge) \
+            ridge = self.ridge + self.extra_ridge * self.is_extra[use] if self.extra_ridge else self.ridge
+            s = self._BoxLSQ(M[:, use], np.zeros(int(use.sum())), np.ones(int(use.sum())), ridge=ridge) \
                 if use.any() else None
-            if s is not None and self.extra_ridge:
-                s.G = s.G + np.diag(self.extra_ridge * s.diag0 * self.is_extra[use])
             self._solvers[key] = (s, use)
         return self._solvers[key]
 

@@ -151,10 +151,11 @@ class BoxLSQ:
     """Per-clip precomputation for ``min ||W^(1/2)(C a - d)||^2 + ridge`` with box bounds.
 
     ``C`` (m, n) columns in mm per FAP unit (m = 3V, rows ordered x0,y0,z0,x1,...); ``lo``/``hi`` (n,)
-    in FAP units; ``vertex_weights`` (V,) or ``row_weights`` (m,); ``ridge`` relative to diag(C^T W C).
+    in FAP units; ``vertex_weights`` (V,) or ``row_weights`` (m,); ``ridge`` relative to diag(C^T W C): one
+    for every column, or (n,) per column.
     """
 
-    def __init__(self, C: np.ndarray, lo, hi, ridge: float = DEFAULT_RIDGE,
+    def __init__(self, C: np.ndarray, lo, hi, ridge: float | np.ndarray = DEFAULT_RIDGE,
                  vertex_weights: np.ndarray | None = None, row_weights: np.ndarray | None = None):
         C = np.asarray(C, dtype=np.float64)
         if C.ndim != 2:
@@ -183,7 +184,7 @@ class BoxLSQ:
         if np.any(self.diag0 <= 0):
             bad = np.flatnonzero(self.diag0 <= 0)
             raise SolverError(f"columns {bad.tolist()} of C are zero (unobservable FAPs); drop them")
-        self.ridge = float(ridge)
+        self.ridge = float(ridge) if np.ndim(ridge) == 0 else np.asarray(ridge, dtype=np.float64).reshape(n)
         self.G = G0 + np.diag(self.ridge * self.diag0)
         # condition number of the scale-normalised Gram matrix (unit-free)
         dn = 1.0 / np.sqrt(np.diag(self.G))
