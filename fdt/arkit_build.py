@@ -147,19 +147,13 @@ def misreadings(doc, m, ids, solver, extras) -> dict:
     """Per extra unit: the cosine between the fitted keys' weights the ARKit keys alone (``doc`` without extra
     units) read from it (unit at 0.5 -> FAPs -> weights) and its meaning (``arkit`` of ``extras``, at 0.5)."""
     from facecore.fap import arkit
-    from facecore.fap.clip import N_FAPS
 
     mapper = arkit.ArkitMapper({k: v for k, v in doc.items() if k != "extra_units"})
     cols = [k - 1 for k in ids]
     out = {}
     for name, u in extras.items():
         d = np.asarray(m.exp_basis[m.exp_index(name)], dtype=np.float64).reshape(-1)
-        vals = np.zeros((1, N_FAPS))
-        vals[0, cols] = 0.5 * solver.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
-        mask = np.zeros((1, N_FAPS), bool)
-        mask[0, cols] = True
-        got = dict(zip(arkit.NAMES, mapper.weights(vals, mask)[0]))
-        a = np.array([got[k] for k in mapper.fitted])
+        a = _fitted_weights(mapper, cols, 0.5 * solver.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT)
         b = np.array([min(1.0, 0.5 * u["arkit"].get(k, 0.0)) for k in mapper.fitted])
         out[name] = round(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)), 3)
     return out
@@ -183,8 +177,8 @@ def extra_units(m, C, solver, E, keys, blink_scale, prefix: str = EXTRA_PREFIX) 
             continue
         d = np.asarray(m.exp_basis[m.exp_index(name)], dtype=np.float64).reshape(-1)
         c = dec.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
-        meaning = {k: round(float(x * blink_scale.get(k, 1.0)), 3) for k, x in zip(keys, c)
-                   if round(float(x * blink_scale.get(k, 1.0)), 3) > 0}
+        scaled = {k: round(float(x * blink_scale.get(k, 1.0)), 3) for k, x in zip(keys, c)}
+        meaning = {k: x for k, x in scaled.items() if x > 0}
         dw = d * np.repeat(support, 3)
         a = solver.solve(SIGNATURE_WEIGHT * d, warm=False) / SIGNATURE_WEIGHT
         out[name] = {
@@ -208,7 +202,6 @@ def antagonists(signatures: dict, span) -> list:
 
 def evaluate(doc, C, lo, hi, E, solver, trials: int = 200, seed: int = 0) -> dict:
     from facecore.fap import arkit
-    from facecore.fap.clip import N_FAPS
     from facecore.fap.solver import BoxLSQ
 
     mapper = arkit.ArkitMapper(doc)
@@ -227,12 +220,7 @@ def evaluate(doc, C, lo, hi, E, solver, trials: int = 200, seed: int = 0) -> dic
         pick = rng.choice(len(keys), size=4, replace=False)
         w[pick] = rng.uniform(0.2, 1.0, 4)
         a = solver.solve(Emat @ w + rng.normal(0, 0.1, C.shape[0]), warm=False)
-        vals = np.zeros((1, N_FAPS))
-        vals[0, cols] = a
-        mask = np.zeros((1, N_FAPS), bool)
-        mask[0, cols] = True
-        got = mapper.weights(vals, mask)[0]
-        err.append(np.array([got[arkit.NAMES.index(k)] for k in keys]) - w)
+        err.append(_fitted_weights(mapper, cols, a) - w)
         err_alt.append(alt.solve_rhs(Q @ a, warm=False) - w)
     err, err_alt = np.array(err), np.array(err_alt)
     per_key = np.sqrt(np.mean(err ** 2, axis=0))
@@ -244,18 +232,23 @@ def evaluate(doc, C, lo, hi, E, solver, trials: int = 200, seed: int = 0) -> dic
     }
 
 
-def _read(mapper, solver, d, rng, cols) -> np.ndarray:
-    """The fitted keys' weights the map reads from displacement ``d`` (mm) plus 0.1 mm noise."""
+def _fitted_weights(mapper, cols, faps) -> np.ndarray:
+    """The fitted keys' weights (``mapper.fitted`` order) the map reads from one frame's FAP values ``faps`` at the
+    0-based FAP columns ``cols``."""
     from facecore.fap import arkit
     from facecore.fap.clip import N_FAPS
 
-    a = solver.solve(d + rng.normal(0, 0.1, len(d)), warm=False)
     vals = np.zeros((1, N_FAPS))
-    vals[0, cols] = a
+    vals[0, cols] = faps
     mask = np.zeros((1, N_FAPS), bool)
     mask[0, cols] = True
     got = mapper.weights(vals, mask)[0]
     return np.array([got[arkit.NAMES.index(k)] for k in mapper.fitted])
+
+
+def _read(mapper, solver, d, rng, cols) -> np.ndarray:
+    """The fitted keys' weights the map reads from displacement ``d`` (mm) plus 0.1 mm noise."""
+    return _fitted_weights(mapper, cols, solver.solve(d + rng.normal(0, 0.1, len(d)), warm=False))
 
 
 def unit_mixture_error(doc, m, solver, E, extras, trials: int = 200, seed: int = 0) -> float:

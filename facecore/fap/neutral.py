@@ -237,9 +237,8 @@ def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float
         if fdt is None:
             from facecore import fdt as fdtmod
 
-            gram = fap_gram(model, fdtmod.load(), K)
-        else:
-            gram = fap_gram(model, fdt, K)
+            fdt = fdtmod.load()
+        gram = fap_gram(model, fdt, K)
     rows, how = choose_neutral_frames(track, method, gram, min_confidence, name)
     e_n = np.nanmean(np.asarray(track.expression[rows], dtype=np.float64), axis=0)
     q_n = mean_quaternion(track.quaternion[rows])

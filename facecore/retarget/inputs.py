@@ -111,13 +111,13 @@ def from_track(track, path: str = "", notes: list | None = None, neutral: tuple[
         opts = est.EstimateOptions(arkit=True)
         if neutral is not None:
             opts.neutral = tuple(neutral)
-        clip, _report = est.estimate(track, options=opts, name=str(path) or None)
+        clip, report = est.estimate(track, options=opts, name=str(path) or None)
     except (ValueError, RuntimeError, ImportError, OSError) as exc:
         notes.append(f"FAP estimation failed ({exc}); the clip carries head rotation and the track's ARKit "
                      "coefficients only")
         return basic, None
-    q = np.asarray(_report.neutral.quaternion, dtype=np.float64)
-    f = np.asarray(track.frame)[_report.neutral.frames]
+    q = np.asarray(report.neutral.quaternion, dtype=np.float64)
+    f = np.asarray(track.frame)[report.neutral.frames]
     notes.append(f"head rotation relative to the performer's neutral pose (frames {int(f.min())}..{int(f.max())}; "
                  "head frame 'camera' keeps the rotation to the camera)")
     return clip, (q if np.isfinite(q).all() else None)
