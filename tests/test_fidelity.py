@@ -103,6 +103,41 @@ def test_mouth_chain_measures_width_lift_and_inner_lips():
     np.testing.assert_allclose(io[0], 0.8)
 
 
+def test_pitch_sfm_bundle_adjustment_recovers_a_known_layout_and_poses():
+    """bench/pitch_sfm.py's bundle adjustment: a layout unlike the prior (nose 4 mm further ahead), seen by a head
+    turning +-20 deg, is recovered up to the gauge, and the poses in the gauge of that layout aligned onto the
+    prior; started from the prior layout and poses 3 deg off."""
+    import pitch_sfm
+
+    from facecore import model as fm
+
+    rows = pitch_sfm.EYE_CORNERS + pitch_sfm.NOSE
+    M = fm.load().landmarks_3d()[rows]
+    L = M.copy()
+    L[4:, 2] += 4.0  # the nose points 27-35 ahead
+    f, cx, cy = 300.0, 199.5, 149.5
+    n = 40
+    yaw = 20.0 * np.sin(np.linspace(0, 2 * np.pi, n))
+    pitch = -8.0 + 4.0 * np.cos(np.linspace(0, 3 * np.pi, n))
+    R = np.array([fidelity.C_FLIP @ _rot(1, y) @ _rot(0, p) for y, p in zip(yaw, pitch)])
+    T = np.tile([5.0, -10.0, 600.0], (n, 1))
+    Xc = np.einsum("fab,nb->fna", R, L) + T[:, None]
+    uv = Xc[..., :2] / Xc[..., 2:] * f + [cx, cy]
+    R_start = R @ _rot(0, 3.0)
+    S, R_ba, _, rms = pitch_sfm.bundle_adjust(uv, np.ones((n, len(rows)), bool), R_start, T, M, f, cx, cy,
+                                              sigma_mm=1e3)
+    assert rms < 0.01
+    s, Q, t = pitch_sfm.similarity(L, S)
+    np.testing.assert_allclose(s * L @ Q.T + t, S, atol=0.02)
+    err = fidelity.geodesic_deg(np.einsum("fji,fjk->fik", R @ Q.T, R_ba))
+    assert err.max() < 0.05
+    # a firmer prior sets the gauge: the recovered layout sits where the true one aligns onto the prior
+    S, R_ba, _, _ = pitch_sfm.bundle_adjust(uv, np.ones((n, len(rows)), bool), R_start, T, M, f, cx, cy,
+                                            sigma_mm=10.0)
+    tilt = fidelity.geodesic_deg(pitch_sfm.similarity(L, S)[1].T @ pitch_sfm.similarity(L, M)[1])
+    assert tilt < 0.1
+
+
 # ---------------------------------------------------------------------------------------------- real clips
 PEERS_MISSING = not fidelity.PEERS_PY.exists()
 needs_peers = pytest.mark.skipif(PEERS_MISSING, reason=f"{fidelity.PEERS_PY} missing: run `make peers` "
