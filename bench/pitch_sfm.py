@@ -27,7 +27,8 @@ re-run in the box of the tracked landmarks on every usable frame (as the tracker
 * Renders (``--renders``, ``groundtruth.rendered_clips``, cached Cycles clips, truth known): the same on facecore's
   tracker run over the rendered clip; figures are the error to the true rotation (median / p95 deg, pitch bias =
   median of tracked - true pitch), and how far ``M`` and ``S`` sit from the rendered identity's own landmark
-  vertices (rms mm after a similarity alignment, and that alignment's tilt).
+  vertices (rms mm after a similarity alignment, and that alignment's tilt); ``BA truth`` = the adjustment on the
+  rendered mesh's own projected landmarks (``clip.lm2d``) instead of the cascade's.
 * The plot: pitch curves of MediaPipe, the track, BA and track*G per clip, and ``M`` vs ``S`` in side view.
 
 Angles in degrees, pitch + = head down. Exit status 2 for a bad clip name or missing peers.
@@ -299,7 +300,12 @@ def render_clip(seed, rows, sigma_mm):
                                 float(fidelity.euler((C @ Q @ C)[None])[0, 0]))
     from facecore.track.pose import matrix_to_euler
 
-    for k, R in (("track", R0[sel]), ("pnp M", fit["R_pnpM"]), ("BA", fit["R_ba"]), ("track*G", R0[sel] @ fit["G"])):
+    # the same adjustment on the rendered mesh's own projected landmarks (no detector): what the method gives when
+    # the 2D points are exactly the model vertices
+    fit_t = run_fit(np.asarray(clip.lm2d, float), usable, R0, T0, tk.identity, clip.focal_px, cam_cx, cam_cy,
+                    rows, sigma_mm)
+    for k, R in (("track", R0[sel]), ("pnp M", fit["R_pnpM"]), ("BA", fit["R_ba"]), ("track*G", R0[sel] @ fit["G"]),
+                 ("BA truth", fit_t["R_ba"])):
         err = fidelity.geodesic_deg(np.einsum("fji,fjk->fik", Rt, R))
         dp = np.array([matrix_to_euler(a)[0] for a in R]) - clip.rot_deg[sel, 0]
         out[k] = (float(np.median(err)), float(np.percentile(err, 95)), float(np.median(dp)))
@@ -341,12 +347,22 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", default="cap12,cap13,carphone")
     ap.add_argument("--renders", default="")
     ap.add_argument("--brows", action="store_true", help="include the brows 17-26 in the rigid set")
+    ap.add_argument("--rows", default="", help="the rigid set instead, e.g. 36,39,42,45,30-35 (each must be >= 17 "
+                    "and hold the four eye corners)")
     ap.add_argument("--sigma-mm", type=float, default=4.0)
     ap.add_argument("--check", action="store_true", help="gauge checks: halves, priors, synthetic points")
     ap.add_argument("--step", type=int, default=1)
     ap.add_argument("--plot", default=str(fidelity.REPO / "out" / "pitch_sfm" / "pitch_sfm.png"))
     a = ap.parse_args(argv)
     rows = EYE_CORNERS + NOSE + (BROWS if a.brows else [])
+    if a.rows:
+        rows = []
+        for part in a.rows.split(","):
+            lo, _, hi = part.partition("-")
+            rows += list(range(int(lo), int(hi or lo) + 1))
+        if min(rows) < 17 or not set(EYE_CORNERS) <= set(rows):
+            print("pitch_sfm: --rows must be landmarks >= 17 including 36, 39, 42, 45", file=sys.stderr)
+            return 2
     results = []
     try:
         for name in [c for c in a.clips.split(",") if c]:
@@ -370,7 +386,7 @@ def main(argv=None) -> int:
                   f"the rendered identity) aligned onto M: rms {r['vs_truth_M'][0]:.2f} mm, tilt "
                   f"{r['vs_truth_M'][1]:+.2f} deg; onto S: rms {r['vs_truth_S'][0]:.2f} mm, tilt "
                   f"{r['vs_truth_S'][1]:+.2f} deg")
-            for k in ("track", "pnp M", "BA", "track*G"):
+            for k in ("track", "pnp M", "BA", "track*G", "BA truth"):
                 md, p95, bias = r[k]
                 print(f"   {k:9s} median {md:5.2f}  p95 {p95:5.2f}  pitch bias {bias:+.2f}")
     except (RuntimeError, ValueError, FileNotFoundError, KeyError) as e:
