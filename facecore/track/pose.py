@@ -17,9 +17,12 @@ Quaternions are ``[w, x, y, z]`` of the full rotation ``R`` (w >= 0).
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from .robust import DEFAULT_T, DEFAULT_UNIT_MM, normalised_sq, rho, unit_px
+import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv  # LAPACK's LU solve, without numpy.linalg's per-call wrapping
+
+from .robust import DEFAULT_T, DEFAULT_UNIT_MM, MIN_UNIT_PX, normalised_sq, rho, unit_px
 
 R0 = np.diag([1.0, -1.0, -1.0])
 
@@ -78,6 +81,8 @@ def matrix_to_quat(R) -> np.ndarray:
     Each matrix takes the pivot of Shepperd's method in the order w (trace > 0), then the largest diagonal entry.
     """
     R = np.asarray(R, dtype=np.float64)
+    if R.shape == (3, 3):
+        return _matrix_to_quat1(R)
     r = R.reshape(-1, 3, 3)
     m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
     tr = np.trace(r, axis1=1, axis2=2)
@@ -101,6 +106,34 @@ def matrix_to_quat(R) -> np.ndarray:
     q /= _norm(q)
     q[q[:, 0] < 0] *= -1
     return q.reshape(R.shape[:-2] + (4,))
+
+
+def _sqrt(x: float) -> float:
+    return math.sqrt(x) if x >= 0 else math.nan
+
+
+def _matrix_to_quat1(R: np.ndarray) -> np.ndarray:
+    """``matrix_to_quat`` of one (3, 3) matrix: the same pivot and arithmetic on Python floats (same result bit for
+    bit, without the other pivots' work)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = 2.0 * _sqrt(tr + 1.0)
+        q = [0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s]
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * _sqrt(1.0 + m00 - m11 - m22)
+        q = [(m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s]
+    elif m11 > m22:
+        s = 2.0 * _sqrt(1.0 + m11 - m00 - m22)
+        q = [(m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s]
+    else:
+        s = 2.0 * _sqrt(1.0 + m22 - m00 - m11)
+        q = [(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s]
+    q = np.array(q)
+    q /= _norm(q)
+    if q[0] < 0:
+        q *= -1
+    return q
 
 
 def quat_to_matrix(q) -> np.ndarray:
@@ -131,12 +164,12 @@ def quat_to_euler(q) -> np.ndarray:
 def rodrigues(w: np.ndarray) -> np.ndarray:
     """Axis-angle vector (radians) -> rotation matrix (exponential map)."""
     w = np.asarray(w, dtype=np.float64)
-    th = float(np.sqrt(w @ w))
+    th = math.sqrt(float(w @ w))
     if th < 1e-12:
         K = skew(w)
         return np.eye(3) + K
-    x, y, z = w / th
-    s, c1 = np.sin(th), 1.0 - np.cos(th)
+    x, y, z = (w / th).tolist()
+    s, c1 = math.sin(th), 1.0 - math.cos(th)
     # I + sin(th) K + (1 - cos(th)) K^2 with K = [k]_x, K^2 = k k^T - I
     return np.array([[1.0 + c1 * (x * x - 1.0), c1 * x * y - s * z, c1 * x * z + s * y],
                      [c1 * x * y + s * z, 1.0 + c1 * (y * y - 1.0), c1 * y * z - s * x],
@@ -151,7 +184,7 @@ def skew(v: np.ndarray) -> np.ndarray:
 def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     """Angle of ``Ra^T Rb`` in degrees (geodesic distance between two rotations)."""
     c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return float(np.degrees(np.arccos(min(max(c, -1.0), 1.0))))
 
 
 def orthonormalise(M: np.ndarray) -> np.ndarray:
@@ -214,12 +247,20 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
     def cost_of(R, T):
         Xc = X @ R.T + T
         z = Xc[:, 2]
-        front = z > 1e-6
-        iz = 1.0 / np.where(front, z, 1.0)
-        du = f * Xc[:, 0] * iz + cx - ux
-        dv = f * Xc[:, 1] * iz + cy - vy
-        r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
-        r2[~(front & np.isfinite(r2))] = 1e12  # behind the camera or not finite
+        if z.min() > 1e-6:
+            iz = 1.0 / z
+            du = f * Xc[:, 0] * iz + cx - ux
+            dv = f * Xc[:, 1] * iz + cy - vy
+            r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
+            if not np.isfinite(r2).all():
+                r2[~np.isfinite(r2)] = 1e12
+        else:
+            front = z > 1e-6
+            iz = 1.0 / np.where(front, z, 1.0)
+            du = f * Xc[:, 0] * iz + cx - ux
+            dv = f * Xc[:, 1] * iz + cy - vy
+            r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
+            r2[~(front & np.isfinite(r2))] = 1e12  # behind the camera or not finite
         c = float(w @ (np.where(r2 < T_rho, r2, two_t) if robust else r2))
         if prior is not None:
             Rp, Tp, wr, wt = prior
@@ -282,11 +323,11 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
         for _try in range(6):
             A = H.copy()
             A[_DIAG6] += lam * dH
-            try:
-                d = -np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
+            _, _, sol, info = _dgesv(A, g)
+            if info != 0:  # singular
                 lam *= 10
                 continue
+            d = -sol
             Rn = rodrigues(d[:3]) @ R
             Tn = T + d[3:]
             # a step below STEP_TOL is the end either way: accepted if it helps, and no damped retries if not
@@ -312,5 +353,5 @@ _DIAG6 = np.diag_indices(6)
 
 
 def _unit_sq(focal_px, depth_mm, unit_mm):
-    u = float(unit_px(focal_px, depth_mm, unit_mm))
+    u = max(focal_px * unit_mm / max(float(depth_mm), 1e-6), MIN_UNIT_PX)  # unit_px of one depth
     return u * u

@@ -19,6 +19,7 @@ depend on the distance of the face.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from .robust import DEFAULT_T, DEFAULT_UNIT_MM, unit_px
 
@@ -79,10 +80,10 @@ def _solve_normal(H, g, sigma, beta, lower=None, upper=None, prior_mean=None):
     K = H.shape[0]
     H = H.copy()
     P = beta / np.square(np.asarray(sigma, float))
-    H[np.diag_indices(K)] += P
+    H.flat[::K + 1] += P
     if prior_mean is not None:
         g = g + P * prior_mean
-    a = np.linalg.solve(H, g)
+    a = _lu_solve(H, g)
     if lower is None and upper is None:
         return a
     lo = -np.inf if lower is None else lower
@@ -93,10 +94,19 @@ def _solve_normal(H, g, sigma, beta, lower=None, upper=None, prior_mean=None):
     a = np.clip(a, lo, hi)
     free = ~clipped
     if free.any():
-        g2 = g[free] - H[np.ix_(free, clipped)] @ a[clipped]
-        a[free] = np.linalg.solve(H[np.ix_(free, free)], g2)
+        Hf = H[free]
+        g2 = g[free] - Hf[:, clipped] @ a[clipped]
+        a[free] = _lu_solve(Hf[:, free], g2)
         a = np.clip(a, lo, hi)
     return a
+
+
+def _lu_solve(H, g):
+    """``numpy.linalg.solve(H, g)`` (LAPACK gesv) without its per-call wrapping."""
+    _, _, x, info = _dgesv(H, g)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x
 
 
 def reprojection_sq(R, T, focal_px, cx, cy, mean_pts, basis_pts, a, uv, unit_mm=DEFAULT_UNIT_MM):
