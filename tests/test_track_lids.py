@@ -78,3 +78,64 @@ def test_an_eye_with_a_point_outside_the_picture_keeps_the_fit(setup):
     out = stage.solve(start, dm.neutral(), R, T, cam, uv, valid)
     assert out[_k(dm, "eyeBlinkRight")] == 0.25
     assert out[_k(dm, "eyeBlinkLeft")] == pytest.approx(0.8, abs=0.03)
+
+
+class _Shift:
+    """A predictor whose second run moves the given landmark rows by ``d`` pixels (and leaves the rest)."""
+
+    def __init__(self, rows, d):
+        self.rows, self.d = list(rows), np.asarray(d, float)
+
+    def predict_from_shape(self, gray, shape, mode="subpixel"):
+        out = np.array(shape, float)
+        out[self.rows] += self.d
+        return out
+
+
+def test_a_second_run_that_leaves_the_eye_keeps_the_fitted_lids(setup):
+    # the second cascade run takes dlib's 36-41 eye half an eye width up (the whole eye: corners too): that eye is
+    # left as fitted, the other one is re-solved from its lids
+    dm, pts, stage, cam = setup
+    R, T = euler_to_matrix(np.zeros(3)), np.array([0.0, 0.0, 600.0])
+    truth = np.zeros(dm.k_exp)
+    truth[_k(dm, "eyeBlinkRight")] = truth[_k(dm, "eyeBlinkLeft")] = 0.8
+    uv = _observe(dm, pts, cam, truth, R, T)
+    width = np.linalg.norm(uv[39] - uv[36])
+    gray = np.zeros((480, 640), np.uint8)
+    lids = LidStage.relocate(_Shift(range(36, 42), [0.0, -0.5 * width]), gray, uv)
+    assert np.isnan(lids[36:42]).all() and np.array_equal(lids[42:48], uv[42:48])
+    start = np.zeros(dm.k_exp)
+    start[_k(dm, "eyeBlinkRight")] = start[_k(dm, "eyeBlinkLeft")] = 0.25
+    out = stage.solve(start, dm.neutral(), R, T, cam, lids, np.ones(68, bool))
+    assert out[_k(dm, "eyeBlinkRight")] == 0.25 and out[_k(dm, "eyeWideRight")] == 0.0
+    assert out[_k(dm, "eyeBlinkLeft")] == pytest.approx(0.8, abs=0.03)
+    # a run that moves only the lids (an eye closing) is used as it is
+    moved = LidStage.relocate(_Shift([37, 38], [0.0, 0.3 * width]), gray, uv)
+    assert np.array_equal(moved[37:39], uv[37:39] + [0.0, 0.3 * width]) and np.isfinite(moved).all()
+
+
+@pytest.mark.slow
+def test_each_eye_follows_the_demo_clips_blink():
+    """The embedded demo clip (rendered, with ground truth; ``facecore demo``'s track settings): each eye's reported
+    blink follows the rendered blink, and the closed eye is not read as a wide-open one (the second cascade run took
+    the closed eyes up towards the brows with the lids apart, which gave eyeWide 1 and eyeBlink 0 there)."""
+    import argparse
+    import json
+
+    from facecore.cli import demo
+    from facecore.cli import track as cli_track
+    from facecore.track.driver import track_video
+
+    truth = json.loads(demo.DEFAULT_CLIP.with_suffix(".json").read_text())
+    p = argparse.ArgumentParser()
+    cli_track.add_arguments(p)
+    args = p.parse_args([str(demo.DEFAULT_CLIP), "-o", "unused.npz", *demo._track_args(truth["focal_px"], None)])
+    track = track_video(demo.DEFAULT_CLIP, config=cli_track.config_from_args(args))
+    acc = demo._accuracy(track, truth)
+    assert acc["frames_tracked"] >= 115, acc
+    names = list(track.expression_names)
+    for eye in ("Left", "Right"):
+        assert acc[f"eyeBlink{eye}_correlation"] > 0.7, acc
+        closed = np.asarray(truth["arkit"][f"eyeBlink{eye}"]) >= 0.9
+        wide = np.asarray(track.expression[:, names.index(f"eyeWide{eye}")], float)[closed]
+        assert np.all(wide < 0.5), (eye, wide)

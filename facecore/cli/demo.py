@@ -95,7 +95,7 @@ def _accuracy(track, truth) -> dict:
         out["head_rotation_mae_deg"] = {k: round(float(v), 3) for k, v in zip(("pitch", "yaw", "roll"), err.mean(0))}
         out["head_rotation_max_deg"] = round(float(err.max()), 3)
         names = list(track.expression_names)
-        for k in ("jawOpen", "eyeBlinkLeft"):
+        for k in ("jawOpen", "eyeBlinkLeft", "eyeBlinkRight"):
             if k in names and k in truth["arkit"]:
                 a = np.asarray(track.expression[:n, names.index(k)], dtype=np.float64)[ok]
                 b = np.asarray(truth["arkit"][k], dtype=np.float64)[:n][ok]

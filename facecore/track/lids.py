@@ -10,8 +10,12 @@ fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: o
 brow error that moves the whole eye does not enter it.
 
 The lid landmarks are the cascade's run a second time, started from its own result (:meth:`LidStage.relocate`):
-started from its mean shape it leaves the lids part way towards the mean opening. The tracker reports the
-re-solved lids; its own state keeps the fit's, so nothing else in the frame or the next one changes.
+started from its mean shape it leaves the lids part way towards the mean opening. On an eye it cannot see (a
+closed eye: skin and one lash line) that second run can leave the eye altogether, the whole eye taken up towards
+the brow with its lids apart; such a run moves the eye's corners, which a lid's travel does not, so an eye whose
+corners moved more than ``MAX_CORNER_SHIFT`` of its width is not re-solved (it keeps the fit's lids, as an eye
+with a point outside the picture does). The tracker reports the re-solved lids; its own state keeps the fit's,
+so nothing else in the frame or the next one changes.
 
 The model's gap is linear in each unit up to the projection, which is nearly affine over a lid's travel; it is
 evaluated at 0 and 1 of each unit and interpolated. Units: pixels; model points mm, head frame.
@@ -28,6 +32,9 @@ EYES = (((36, 39), ((37, 41), (38, 40))), ((42, 45), ((43, 47), (44, 46))))
 #: the closing and opening unit of each eye, in EYES' order (dlib's 36-41 is the face's right eye)
 UNITS = (("eyeBlinkRight", "eyeWideRight"), ("eyeBlinkLeft", "eyeWideLeft"))
 MIN_GAP_CHANGE_PX = 1e-3  # a unit that moves the projected gap less than this is not used
+#: an eye's corners moved further than this fraction of its corner distance by the second cascade run: the run left
+#: the eye (several times what the run moves them on real clips), so its lids are not used
+MAX_CORNER_SHIFT = 0.25
 
 
 class LidStage:
@@ -47,10 +54,19 @@ class LidStage:
     def relocate(predictor, gray: np.ndarray, lm: np.ndarray) -> np.ndarray:
         """The lid landmarks to use: the cascade of ``predictor`` run again on ``gray``, started from its own
         result ``lm`` (68, 2) px (a cascade started from its mean shape leaves the lids part way towards the mean
-        opening); ``lm`` itself when the predictor cannot start from a shape."""
+        opening); ``lm`` itself when the predictor cannot start from a shape. An eye whose corners the second run
+        moved more than ``MAX_CORNER_SHIFT`` of the eye's corner distance gets NaN in its six rows (the run left
+        the eye; :meth:`solve` keeps that eye's fitted lids)."""
+        lm = np.asarray(lm, float)
         if not hasattr(predictor, "predict_from_shape"):
             return lm
-        return np.asarray(predictor.predict_from_shape(gray, lm, mode="subpixel"), float)
+        out = np.asarray(predictor.predict_from_shape(gray, lm, mode="subpixel"), float)
+        for (c0, c1), pairs in EYES:
+            width = np.linalg.norm(lm[c1] - lm[c0])
+            shift = max(np.linalg.norm(out[c] - lm[c]) for c in (c0, c1))
+            if not shift <= MAX_CORNER_SHIFT * width:
+                out[[c0, c1] + [i for p in pairs for i in p]] = np.nan
+        return out
 
     def _bound(self, k: int, v: float) -> float:
         lo = 0.0 if self.lo is None else float(self.lo[k])
@@ -60,13 +76,13 @@ class LidStage:
     def solve(self, a_exp: np.ndarray, neutral: np.ndarray, R: np.ndarray, T: np.ndarray, camera,
               uv: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """``a_exp`` with each eye's blink/wide units re-solved to the gap of the located landmarks ``uv`` (68, 2)
-        px; ``valid`` (68,) bool: landmarks that may be used (an eye with any of its six invalid is left as
-        fitted). ``neutral`` (V, 3) mm: the identity shape; ``R, T`` the fitted pose."""
+        px; ``valid`` (68,) bool: landmarks that may be used (an eye with any of its six invalid or not finite is
+        left as fitted). ``neutral`` (V, 3) mm: the identity shape; ``R, T`` the fitted pose."""
         a = np.asarray(a_exp, float).copy()
         for e, ((c0, c1), pairs) in enumerate(EYES):
             kb, kw = self.units[e]
             ids = [c0, c1] + [i for p in pairs for i in p]
-            if kb < 0 or kw < 0 or not np.all(valid[ids]):
+            if kb < 0 or kw < 0 or not np.all(valid[ids]) or not np.isfinite(uv[ids]).all():
                 continue
             axis = uv[c1] - uv[c0]
             n = np.array([-axis[1], axis[0]]) / (np.linalg.norm(axis) + 1e-12)
