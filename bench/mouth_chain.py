@@ -13,6 +13,11 @@ tracked pose (what the expression has to move). Frames are split by MediaPipe's 
 and the corner lift (the corners above the mid-point of the inner lip points 62/66), both in units of dlib's
 outer-eye-corner distance ``|p45 - p36|`` of the same frame, at rest, at the smile and the difference, the Pearson r
 of the width with MediaPipe's smile, and the inner/outer lip width ratio ``|p64 - p60| / |p54 - p48|`` at rest.
+Then each mouth corner on its own (:func:`corners`): how far it moves out (away from the mouth's middle) and up
+(change of the mean from rest to smile), in the frame of dlib's outer eye corners of the same frame (origin their
+mid-point, x along p36 -> p45, unit their distance), so that head roll and size drop out: p48 is the performer's
+right corner, p54 the left one (a video that is not mirrored); the mid-point shift tells a mouth that moves sideways
+from one that widens.
 Frames: those where the tracker is usable (confidence >= ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68
 points, and both peers found the face. Peers are measured against, never fitted to.
 """
@@ -61,6 +66,18 @@ def measure(P: np.ndarray, iod: np.ndarray) -> tuple:
     return w / iod, lift / iod, np.linalg.norm(P[:, 64] - P[:, 60], axis=1) / w
 
 
+def corners(P: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(F, 2, 2) the mouth corners p48 and p54 of (F, 68, 2) image points ``P`` in the eye frame of ``ref`` (F, 68, 2):
+    origin the mid-point of ref's p36 and p45, unit their distance, x towards p45, y towards the chin."""
+    a, b = ref[:, 36], ref[:, 45]
+    ex = b - a
+    s = np.linalg.norm(ex, axis=1)
+    ex = ex / s[:, None]
+    ey = np.stack([-ex[:, 1], ex[:, 0]], axis=1)
+    Q = P[:, [48, 54]] - 0.5 * (a + b)[:, None]
+    return np.stack([(Q * ex[:, None]).sum(-1), (Q * ey[:, None]).sum(-1)], axis=-1) / s[:, None, None]
+
+
 def chain(name: str) -> str:
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
@@ -87,6 +104,13 @@ def chain(name: str) -> str:
         lines.append(f"  {k:16s} {w[lo].mean():10.3f} {w[hi].mean():7.3f} {w[hi].mean() - w[lo].mean():+7.3f} "
                      f"{fidelity.pearson(w, smile):8.2f} | {lift[lo].mean():+9.3f} {lift[hi].mean():+7.3f} "
                      f"{lift[hi].mean() - lift[lo].mean():+7.3f} | {io[lo].mean():.3f}")
+    lines.append(f"  {'points':16s} {'p48 (right) out':>15s} {'up':>7s} | {'p54 (left) out':>14s} {'up':>7s} | "
+                 f"mid-point shift towards p54")
+    for k, P in sets.items():
+        c = corners(P, dl)
+        d = c[hi].mean(axis=0) - c[lo].mean(axis=0)
+        lines.append(f"  {k:16s} {-d[0, 0]:+15.3f} {-d[0, 1]:+7.3f} | {d[1, 0]:+14.3f} {-d[1, 1]:+7.3f} | "
+                     f"{0.5 * (d[0, 0] + d[1, 0]):+.3f}")
     return "\n".join(lines)
 
 

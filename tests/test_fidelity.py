@@ -138,6 +138,24 @@ def test_pitch_sfm_bundle_adjustment_recovers_a_known_layout_and_poses():
     assert tilt < 0.1
 
 
+def test_mouth_chain_corners_in_the_eye_frame():
+    """bench/mouth_chain.py's corner positions: in the frame of the reference's outer eye corners, so that a rolled
+    and scaled copy of a face gives the same figures, and each corner on its own."""
+    import mouth_chain
+
+    P = np.zeros((1, 68, 2))
+    P[0, 36], P[0, 45] = (100.0, 100.0), (200.0, 100.0)
+    P[0, 48], P[0, 54] = (120.0, 180.0), (190.0, 170.0)
+    np.testing.assert_allclose(mouth_chain.corners(P, P)[0], [[-0.3, 0.8], [0.4, 0.7]], atol=1e-12)
+    a = np.radians(20.0)
+    Rm = 2.0 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])  # rolled by 20 deg, twice the size
+    Q = P @ Rm.T + np.array([30.0, -5.0])
+    np.testing.assert_allclose(mouth_chain.corners(Q, Q), mouth_chain.corners(P, P), atol=1e-12)
+    # the reference's eye frame, not the points' own: points 10 px right of the reference's move 0.1 along x
+    np.testing.assert_allclose(mouth_chain.corners(P + [10.0, 0.0], P) - mouth_chain.corners(P, P),
+                               np.broadcast_to([0.1, 0.0], (1, 2, 2)), atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------- real clips
 PEERS_MISSING = not fidelity.PEERS_PY.exists()
 needs_peers = pytest.mark.skipif(PEERS_MISSING, reason=f"{fidelity.PEERS_PY} missing: run `make peers` "
@@ -157,7 +175,9 @@ _BLINK = ("cap12's blinks come out smaller than MediaPipe's: the landmark cascad
 _SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dlib does, the fitted mouth about half as "
           "much: the model's zero-expression mouth is wider than real ones with its inner lip corners almost at the "
           "outer ones, so the fit spends mouth units (pursing, pucker) on the resting mouth and the smile goes into "
-          "releasing them and into units that part the lips; bench/mouth_chain.py measures it (item 3)")
+          "releasing them and into units that part the lips; and the fit keeps little of the performer's left corner "
+          "motion that the cascade sees, so the corner FAPs of that side hardly move and no FAP -> ARKit reading "
+          "finds the smile there; bench/mouth_chain.py measures both, per corner (item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 _PITCHR = "pitch r below 0.9 (item 2)"
