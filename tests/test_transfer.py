@@ -115,10 +115,6 @@ def test_remeshed_heldout_head_in_cm_y_up(mf, cm_case):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="some keys still turn over a few more small triangles than the FDT itself: mouthClose and "
-                          "the lower-lip raisers on the inner lips, the left upper lid and eyeLookDownLeft's lower lid, "
-                          "where the registered surface slides against the true correspondence (issue 13 item 1, "
-                          "open)", strict=False)
 def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     from facecore.transfer.geometry import flipped_triangles
 
@@ -136,6 +132,39 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
                 if ours > own:
                     extra[(nm, val)] = (int(ours), int(own))
     assert not extra, extra
+
+
+def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else():
+    """A flat 1 mm grid moved by a smooth field, plus two vertices each pushed 1.6 mm sideways (past their neighbour,
+    so the triangles around them turn over, at key value +1 and, pushed the other way, at -1): the fold the source
+    does not make is cleared at both key values and only vertices near it move (by less than the push); the fold
+    marked as the source's own and every vertex away from the first fold keep their displacement exactly."""
+    from facecore.transfer.deform import FoldRepair
+    from facecore.transfer.geometry import flipped_triangles
+
+    n = 25
+    gx, gy = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    P = np.stack([gx.ravel(), gy.ravel(), np.zeros(n * n)], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    tris = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
+    D = np.stack([0.3 + 0.02 * P[:, 1], -0.2 + 0.01 * P[:, 0], 0.05 * np.sin(P[:, 0] / 4)], 1)
+    ours, theirs = idx[8, 7], idx[16, 17]
+    D[[ours, theirs], 0] += 1.6
+    ends = (1.0, -1.0)
+    folded = [flipped_triangles(P, P + v * D, tris) for v in ends]
+    near_theirs = np.isin(tris, idx[12:21, 13:22]).all(1)
+    allowed = [f & near_theirs for f in folded]  # the source folds there (and only there)
+    assert all((f & ~near_theirs).sum() >= 2 and (f & near_theirs).sum() >= 2 for f in folded)
+    R = FoldRepair(P, tris, np.zeros(len(tris), np.int64), np.ones(n * n, bool))(D, ends, allowed)
+    for v, ok in zip(ends, allowed):
+        after = flipped_triangles(P, P + v * R, tris)
+        assert not (after & ~near_theirs).any() and (after == ok).all()
+    moved = np.linalg.norm(R - D, axis=1)
+    ring = np.abs(P[:, :2] - P[ours, :2]).max(1)  # grid rings around the pushed vertex
+    assert moved[ring > 4].max() == 0.0 and 0 < moved.max() < 1.6
+    assert R is not D and FoldRepair(P, tris, np.zeros(len(tris), np.int64), np.ones(n * n, bool))(
+        D, ends, folded) is D  # every fold the source's own: nothing to do
 
 
 def _target_vertex(m, corr, name):

@@ -22,6 +22,10 @@ softly (``SCREEN``) to its sampled value: ``min sum_edges |d_j - d_i - J_t (q_j 
 |d_v - d0_v|^2``, by ``CG_STEPS`` conjugate-gradient steps from the sampled field. Point sampling alone lets the
 vertices of a small triangle at a lip corner or a canthus land on two sides of the model's fold, a fraction of a
 millimetre apart, and turn the triangle over; a triangle's own edges then all follow one gradient.
+
+Last, each key is repaired locally (:class:`FoldRepair`) at both ends of its range: a target triangle it turns over
+where the source field does not turn the corresponding model triangle over is put back on its own side by moving
+only the vertices around such folds, within the triangles' rest planes; every other vertex keeps its value.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ CG_BATCH = 16  # keys solved together
 # next (the registration's small wrinkles) turn a large motion (the lower lip under jawOpen) by different angles
 # at neighbouring vertices and shear small target triangles over
 ROTATION_SMOOTH = 20
+UNFOLD_STEPS = 60  # projection sweeps of a fold repair (FoldRepair)
+UNFOLD_MARGIN = 0.1  # of a triangle's rest area: how far on its own side a repaired triangle is held
 
 
 def _smoothstep(x, lo, hi):
@@ -56,6 +62,7 @@ class Correspondence:
     bary: np.ndarray  # (n,3)
     distance_mm: np.ndarray  # (n,)
     weight: np.ndarray  # (n,) falloff in [0, 1]
+    points: np.ndarray | None = None  # (n,3) the target's vertices in the model frame, mm
 
 
 def correspond(model, reg, target_V: np.ndarray, target_tris: np.ndarray | None = None) -> Correspondence:
@@ -74,7 +81,7 @@ def correspond(model, reg, target_V: np.ndarray, target_tris: np.ndarray | None 
         q = np.einsum("nk,nkd->nd", bary, reg.shape[tris[ti]])
         dn, _ = cKDTree(reg.shape[neck]).query(q, k=1)
         w = w * _smoothstep(dn, *NECK_FALLOFF_MM)
-    return Correspondence(ti, bary, dist, w)
+    return Correspondence(ti, bary, dist, w, pts)
 
 
 class FieldTransfer:
@@ -84,7 +91,8 @@ class FieldTransfer:
     docstring), then smoothed ``smooth`` times over the TARGET's own
     connectivity (uniform Laplacian, step 0.5): a vertex whose closest point landed a little off (the registration
     slides tangentially) would otherwise move unlike its neighbours and fold its triangles;
-    the target's openings (mouth, eyes) are not bridged because smoothing follows its edges."""
+    the target's openings (mouth, eyes) are not bridged because smoothing follows its edges. With the target's
+    points in ``corr`` the keys' folds beyond the source's are then repaired (:class:`FoldRepair`)."""
 
     def __init__(self, model, reg, corr: Correspondence, target_tris: np.ndarray | None = None, smooth: int = 0):
         self.smooth = int(smooth)
@@ -104,8 +112,12 @@ class FieldTransfer:
                                    smooth=ROTATION_SMOOTH)  # (V,3,3)
         self._vid = self.tris[corr.tri]  # (n,3)
         self.solve = None
+        self.fold = None
         if target_tris is not None:
             self._gradient_system(np.asarray(target_tris, np.int64))
+            if corr.points is not None:
+                self.fold = FoldRepair(corr.points, np.asarray(target_tris, np.int64), self.model_tri,
+                                       corr.weight > 0)
 
     def _gradient_system(self, tt: np.ndarray) -> None:
         """Precompute the gradient-domain solve (module docstring) over the target's moving vertices
@@ -120,8 +132,10 @@ class FieldTransfer:
         n = len(self.active)
         local = np.full(len(self.corr.weight), -1, np.int64)
         local[self.active] = np.arange(n)
+        tt_full = tt
         tt = local[tt]
-        tt = tt[(tt >= 0).all(1)]
+        keep = (tt >= 0).all(1)
+        tt = tt[keep]
         q = np.einsum("nk,nkd->nd", self.corr.bary[self.active], X[self._vid[self.active]])  # on the registered surface
         cen = q[tt].mean(1)  # (T,3)
         cand = self.corr.tri[self.active][tt]  # (T,3): the model triangles of the three corners
@@ -133,6 +147,10 @@ class FieldTransfer:
             better = d < dbest - 1e-12
             best[better], dbest[better] = cand[better, k], d[better]
         mv = self.tris[best]  # (T,3) model vertices of each target triangle's model triangle
+        # every target triangle's model triangle (fold repair); a triangle not among the moving vertices: its
+        # first corner's
+        self.model_tri = self.corr.tri[np.asarray(tt_full, np.int64)[:, 0]].copy()
+        self.model_tri[keep] = best
         E = np.stack([X[mv[:, 1]] - X[mv[:, 0]], X[mv[:, 2]] - X[mv[:, 0]]], axis=2)  # (T,3,2)
         EtE = np.einsum("tdi,tdj->tij", E, E)
         det = EtE[:, 0, 0] * EtE[:, 1, 1] - EtE[:, 0, 1] ** 2
@@ -180,11 +198,14 @@ class FieldTransfer:
             rr = rr_new
         return x
 
-    def __call__(self, fields: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, fields: np.ndarray, scale: np.ndarray | None = None, ends=None) -> np.ndarray:
         """(K,V,3) mm fields on the model -> (K,n,3) displacements of the target's vertices in its frame/unit;
-        ``scale`` (K,) multiplies each field (FAPU ratio)."""
+        ``scale`` (K,) multiplies each field (FAPU ratio); ``ends`` (K sequences of key values, default 1.0
+        only): the values at which each key is cleared of folds its source field does not make (:class:`FoldRepair`)."""
         F = np.asarray(fields, float)
         scale = np.ones(len(F)) if scale is None else np.asarray(scale, float)
+        ends = [(1.0,)] * len(F) if ends is None else [tuple(e) for e in ends]
+        allowed = [None] * len(F)
         out = np.empty((len(F), len(self._vid), 3))
         if self.solve is not None:
             n = len(self.active)
@@ -192,6 +213,9 @@ class FieldTransfer:
         for k in range(len(F)):  # one field at a time: (n,3,3) temporaries instead of (K,n,3,3)
             Fr = np.einsum("vij,vj->vi", self.rot, F[k])  # turned into the registered shape's local frames
             out[k] = np.einsum("nc,ncd->nd", self.corr.bary, Fr[self._vid])
+            if self.fold is not None:  # where the source folds: its own triangles on the registered shape
+                allowed[k] = [self.fold.source_folds(self.reg.shape, self.reg.shape + v * scale[k] * Fr, self.tris)
+                              for v in ends[k]]
             if self.solve is not None:
                 d[:, k] = out[k, self.active]
                 rhs[:, k] = self.BtG @ Fr + SCREEN * d[:, k]
@@ -204,5 +228,109 @@ class FieldTransfer:
             for _ in range(self.smooth if self.L is not None else 0):
                 out[k] = self.L @ out[k]
         out *= self.corr.weight[None, :, None] * scale[:, None, None]
+        if self.fold is not None:
+            for k in range(len(F)):
+                out[k] = self.fold(out[k], ends[k], allowed[k])
         return self.reg.s * out @ self.reg.R.T
 
+
+class FoldRepair:
+    """Clears a transferred key's folds that its source does not make. ``points`` (n,3) the target's vertices
+    (model frame, mm), ``tris`` (T,3) its triangles, ``model_tri`` (T,) each one's model triangle, ``movable`` (n,)
+    the vertices that may change.
+
+    A target triangle folds (:func:`facecore.transfer.geometry.flipped_triangles`) at a key value when its normal
+    turns over; the fold is the source's own when the model triangle it corresponds to folds under the source
+    field on the registered shape. Around every other fold the key is projected onto "no triangle turned over":
+    each triangle sharing a vertex with one (and, as vertices move, the triangles around them) is held to keep
+    its deformed normal's component along its rest normal above ``UNFOLD_MARGIN`` of its rest area, and a
+    violated triangle moves its movable vertices by the least change, within its rest plane, that restores it
+    (a Gauss-Newton step on that bilinear constraint; the steps on a vertex averaged, Jacobi style), at every key
+    value of ``ends``, for up to ``UNFOLD_STEPS`` sweeps. A fold at a lip corner or a canthus where the key
+    squeezes the surface together becomes a pleat of steep triangles instead of an overlap. The vertices away
+    from those folds keep their displacement exactly."""
+
+    def __init__(self, points: np.ndarray, tris: np.ndarray, model_tri: np.ndarray, movable: np.ndarray):
+        self.P = np.asarray(points, float)
+        self.tris = np.asarray(tris, np.int64)
+        self.model_tri = np.asarray(model_tri, np.int64)
+        self.movable = np.asarray(movable, float)
+        n, T = len(self.P), len(self.tris)
+        t = self.tris
+        e1, e2 = self.P[t[:, 1]] - self.P[t[:, 0]], self.P[t[:, 2]] - self.P[t[:, 0]]
+        n0 = np.cross(e1, e2)
+        self.area2 = np.linalg.norm(n0, axis=1)  # twice the rest area
+        self.normal = n0 / np.maximum(self.area2, 1e-300)[:, None]
+        # the deformed normal along the rest one, at key value v, is area2 + v * lin + v^2 * quad (see _side)
+        self.a1, self.a2 = np.cross(self.normal, e1), np.cross(e2, self.normal)
+        order = np.argsort(t.ravel(), kind="stable")  # vertex -> its triangles (CSR-like)
+        self.vt_tri = np.repeat(np.arange(T), 3)[order]
+        self.vt_start = np.concatenate([[0], np.cumsum(np.bincount(t.ravel(), minlength=n))])
+
+    def source_folds(self, X0: np.ndarray, X1: np.ndarray, model_tris: np.ndarray) -> np.ndarray:
+        """(T,) bool: the target triangles whose model triangle folds from ``X0`` to ``X1``."""
+        from .geometry import flipped_triangles
+
+        return flipped_triangles(X0, X1, model_tris)[self.model_tri]
+
+    def _around(self, vertices: np.ndarray) -> np.ndarray:
+        """The triangles that use any of ``vertices``."""
+        s, lens = self.vt_start[vertices], np.diff(self.vt_start)[vertices]
+        idx = np.repeat(s - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+        return np.unique(self.vt_tri[idx])
+
+    def __call__(self, D: np.ndarray, ends, allowed) -> np.ndarray:
+        """``D`` (n,3) one key's displacement at value 1.0 (model frame, mm) -> the repaired displacement (``D``
+        itself when nothing folds beyond the source; otherwise a new array)."""
+        side = self._side(D, ends)
+        bad = np.zeros(len(self.tris), bool)
+        for c, ok in zip(side, allowed):
+            bad |= (c <= 0) & (self.area2 > 0) & ~ok
+        if not bad.any():
+            return D
+        D = D.copy()
+        work = self._around(np.unique(self.tris[bad]))
+        for _ in range(UNFOLD_STEPS):
+            if not ((self._side(D, ends, work) <= 0) & (self.area2[work] > 0)).any():
+                break  # nothing turned over any more (the margin is what the steps aim at, not the goal)
+            t = self.tris[work]
+            verts, corner = np.unique(t, return_inverse=True)
+            corner = corner.reshape(t.shape)
+            mv = self.movable[t]
+            a, need = self.normal[work], UNFOLD_MARGIN * self.area2[work]
+            moved = np.zeros(len(verts), bool)
+            for v in ends:
+                X = self.P[t] + v * D[t]  # (W,3,3)
+                x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
+                c = np.einsum("nd,nd->n", a, np.cross(x1 - x0, x2 - x0)) - need
+                viol = np.flatnonzero(c < 0)
+                if not len(viol):
+                    continue
+                av, x0, x1, x2, m3, k3 = a[viol], x0[viol], x1[viol], x2[viol], mv[viol], corner[viol]
+                g = (np.cross(av, x2 - x1), np.cross(av, x0 - x2), np.cross(av, x1 - x0))  # d c / d x_i, in plane
+                den = sum(m3[:, i] * np.einsum("nd,nd->n", g[i], g[i]) for i in range(3))
+                lam = np.where(den > 1e-12 * need[viol] ** 2, -c[viol] / np.maximum(den, 1e-300), 0.0)
+                dx, cnt = np.zeros((len(verts), 3)), np.zeros(len(verts))
+                for i in range(3):
+                    w = lam * m3[:, i]
+                    for d in range(3):
+                        dx[:, d] += np.bincount(k3[:, i], w * g[i][:, d], minlength=len(verts))
+                    cnt += np.bincount(k3[:, i], m3[:, i], minlength=len(verts))
+                D[verts] += dx / (v * np.maximum(cnt, 1.0))[:, None]
+                moved |= cnt > 0
+            work = np.union1d(work, self._around(verts[moved]))
+        return D
+
+    def _side(self, D: np.ndarray, ends, tri_idx=None) -> np.ndarray:
+        """(len(ends), T') deformed normal of the triangles ``tri_idx`` (default all) at each key value of ``ends``
+        along their rest normal (<= 0: turned over or collapsed, as
+        :func:`facecore.transfer.geometry.flipped_triangles` counts): with the edges' changes ``dD1``, ``dD2``,
+        ``n.(e1 + v dD1) x (e2 + v dD2) = area2 + v (dD2.(n x e1) + dD1.(e2 x n)) + v^2 n.(dD1 x dD2)``."""
+        sel = slice(None) if tri_idx is None else tri_idx
+        t = self.tris[sel]
+        d0 = D[t[:, 0]]
+        d1, d2 = D[t[:, 1]] - d0, D[t[:, 2]] - d0
+        lin = np.einsum("nd,nd->n", d2, self.a1[sel]) + np.einsum("nd,nd->n", d1, self.a2[sel])
+        quad = np.einsum("nd,nd->n", self.normal[sel], np.cross(d1, d2))
+        a = self.area2[sel]
+        return np.stack([a + v * lin + v * v * quad for v in ends])

@@ -34,7 +34,7 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
     from facecore.retarget.mapping import ARKIT_NAMES
 
     ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
-    names, scale, fields, kinds, smin, fr = [], [], [], [], {}, {}
+    names, scale, fields, kinds, smin, fr, ends = [], [], [], [], {}, {}, []
     for i, k in enumerate(ids):
         lo, hi = ranges.get(k, tuple(fdt.ranges[i]))
         if hi <= 0:
@@ -47,6 +47,7 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
         fr[k] = (float(lo), float(hi))
         if lo < 0:
             smin[nm] = max(-10.0, float(lo / hi))
+        ends.append((1.0, smin[nm]) if nm in smin else (1.0,))
     arkit = set(ARKIT_NAMES)
     for j, nm in enumerate(model.exp_names):
         if nm in arkit:
@@ -54,5 +55,6 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
             kinds.append("arkit")
             fields.append(np.asarray(model.exp_basis[j], float))
             scale.append(1.0)
-    offsets = transfer(np.stack(fields), np.asarray(scale))
+            ends.append((1.0,))
+    offsets = transfer(np.stack(fields), np.asarray(scale), ends)
     return KeySet(names=names, offsets=offsets, slider_min=smin, fap_ranges=fr, kinds=kinds)
