@@ -30,7 +30,10 @@ class SilhouetteMatches:
 
 
 def contour_samples(mm: MeshMap, step_px: float = 6.0):
-    """Outer contour samples of the mesh map: positions (N, 2) image px, outward normals (N, 2), triangle ids."""
+    """Outer contour samples of the mesh map: positions (N, 2) image px, outward normals (N, 2), triangle ids.
+
+    A cropped map (``MeshMap.origin``) gives the same samples as the whole map when its margin holds the outward
+    probes (``render(..., crop=True)``'s default margin does)."""
     mask = (mm.ids > 0).astype(np.uint8)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -54,6 +57,8 @@ def contour_samples(mm: MeshMap, step_px: float = 6.0):
     inside = mask[probe[:, 1], probe[:, 0]] > 0
     nrm[inside] *= -1
     tri = mm.ids[p[:, 1].astype(np.int64), p[:, 0].astype(np.int64)].astype(np.int64) - 1
+    if mm.origin != (0, 0):
+        p = p + np.array(mm.origin, np.float64)
     return p / mm.scale, nrm, tri
 
 

@@ -209,6 +209,7 @@ class Tracker:
         self.smoother = PoseSmoother(self.inner.eval(self.neutral), self.inner.basis(model.exp_basis),
                                      np.arange(17, 68), self.cfg.output_min_cutoff_hz, self.cfg.output_lag_mm)
         self._frames_seen = 0
+        self._state_shape = None
         self._reset_tracking()
 
     # ------------------------------------------------------------------ state
@@ -241,7 +242,17 @@ class Tracker:
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 
     def _shape(self, a_exp=None):
-        return self.model.shape(neutral=self.neutral, a_exp=self.a_exp if a_exp is None else a_exp)
+        """The shape of the current identity with ``a_exp`` (None: the tracking state's expression, whose shape is
+        kept: each frame starts from the one the previous frame ended with)."""
+        if a_exp is not None:
+            return self.model.shape(neutral=self.neutral, a_exp=a_exp)
+        last = self._state_shape
+        if last is not None and last[0] is self.neutral and np.array_equal(last[1], self.a_exp):
+            return last[2]
+        V = self.model.shape(neutral=self.neutral, a_exp=self.a_exp)
+        V.flags.writeable = False
+        self._state_shape = (self.neutral, np.array(self.a_exp, float), V)
+        return V
 
     def _landmark_points(self, V, R, T, offsets: bool = False) -> SurfacePoints:
         """The 68 semantic points at pose ``R, T`` (jaw on the outline); with the performer's landmark offsets
@@ -481,7 +492,7 @@ class Tracker:
         # 4. silhouette (mesh map at the initial pose); the jaw landmarks take their 3D points from its contour
         t = _time.perf_counter()
         sil = None
-        mm = render(V, self.model.triangles, R0, T0, self.camera, scale=MESHMAP_SCALE)
+        mm = render(V, self.model.triangles, R0, T0, self.camera, scale=MESHMAP_SCALE, crop=True)
         self._jaw_points = pts.subset(np.arange(17))
         if cfg.use_silhouette:
             sm = match_silhouette(gray, mm, self.model, step_px=SILHOUETTE_STEP_PX,
