@@ -17,7 +17,9 @@ Then each mouth corner on its own (:func:`corners`): how far it moves out (away 
 (change of the mean from rest to smile), in the frame of dlib's outer eye corners of the same frame (origin their
 mid-point, x along p36 -> p45, unit their distance), so that head roll and size drop out: p48 is the performer's
 right corner, p54 the left one (a video that is not mirrored); the mid-point shift tells a mouth that moves sideways
-from one that widens.
+from one that widens. Last, how much of the smile goes into the head pose (:func:`pose_shift`): the change from rest
+to smile of facecore's and dlib+PnP's angles minus MediaPipe's (and facecore's minus dlib+PnP's); a rigid head does
+not turn because its mouth smiles, so a change there is expression read as pose (or a peer's own).
 Frames: those where the tracker is usable (confidence >= ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68
 points, and both peers found the face. Peers are measured against, never fitted to.
 """
@@ -36,7 +38,8 @@ import fidelity  # noqa: E402
 
 
 def run_tracker(path: Path):
-    """Per frame: (index, confidence, cascade (68, 2) or None, tracked (68, 2), zero-expression model (68, 2))."""
+    """Per frame: (index, confidence, cascade (68, 2) or None, tracked (68, 2), zero-expression model (68, 2),
+    reported head quaternion (4,))."""
     from facecore import video as fvideo
     from facecore.track.deformable import SurfacePoints
     from facecore.track.pose import quat_to_matrix
@@ -54,7 +57,8 @@ def run_tracker(path: Path):
             cascade = np.asarray(sem, float) if sem is not None and len(sem) == 68 else None
             R = quat_to_matrix(r.quaternion)
             zero = tr.camera.project_head(R, r.translation, pts.eval(tr.neutral))
-            out.append((r.index, r.confidence, cascade, np.asarray(r.landmarks, float), zero))
+            out.append((r.index, r.confidence, cascade, np.asarray(r.landmarks, float), zero,
+                        np.asarray(r.quaternion, float)))
     return out
 
 
@@ -76,6 +80,13 @@ def corners(P: np.ndarray, ref: np.ndarray) -> np.ndarray:
     ey = np.stack([-ex[:, 1], ex[:, 0]], axis=1)
     Q = P[:, [48, 54]] - 0.5 * (a + b)[:, None]
     return np.stack([(Q * ex[:, None]).sum(-1), (Q * ey[:, None]).sum(-1)], axis=-1) / s[:, None, None]
+
+
+def pose_shift(E: np.ndarray, E_ref: np.ndarray, smile: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """(3,) how much the angles ``E`` (F, 3) [pitch, yaw, roll] deg differ from ``E_ref`` more at the ``smile``
+    frames than at the ``rest`` frames (boolean masks): mean of E - E_ref over smile minus that over rest."""
+    d = E - E_ref
+    return d[smile].mean(axis=0) - d[rest].mean(axis=0)
 
 
 def chain(name: str) -> str:
@@ -111,6 +122,17 @@ def chain(name: str) -> str:
         d = c[hi].mean(axis=0) - c[lo].mean(axis=0)
         lines.append(f"  {k:16s} {-d[0, 0]:+15.3f} {-d[0, 1]:+7.3f} | {d[1, 0]:+14.3f} {-d[1, 1]:+7.3f} | "
                      f"{0.5 * (d[0, 0] + d[1, 0]):+.3f}")
+    # a smile the fit puts into the head pose: each tracker's angles against MediaPipe's, smile minus rest
+    e_mp = fidelity.euler(fidelity.orthonormal(pe["mp_matrix"][fr][:, :3, :3]))
+    e_dl = fidelity.euler(pe["pnp_H"][fr])
+    e_fc = fidelity.euler(fidelity.h_from_quat(np.array([r[5] for r in rows])))
+    ok = np.isfinite(e_dl).all(axis=1)
+    lines.append(f"  head pose at the smile minus at rest (deg, [pitch + down, yaw, roll]), {ok.sum()} frames with "
+                 f"dlib+PnP")
+    for k, (a, b) in {"facecore - MediaPipe": (e_fc, e_mp), "dlib+PnP - MediaPipe": (e_dl, e_mp),
+                      "facecore - dlib+PnP": (e_fc, e_dl)}.items():
+        d = pose_shift(a[ok], b[ok], hi[ok], lo[ok])
+        lines.append(f"  {k:22s} {d[0]:+7.2f} {d[1]:+7.2f} {d[2]:+7.2f}")
     return "\n".join(lines)
 
 

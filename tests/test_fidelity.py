@@ -156,6 +156,20 @@ def test_mouth_chain_corners_in_the_eye_frame():
                                np.broadcast_to([0.1, 0.0], (1, 2, 2)), atol=1e-12)
 
 
+def test_mouth_chain_pose_shift_is_the_smile_minus_rest_difference():
+    """bench/mouth_chain.py's pose_shift: a constant offset between two trackers cancels, a tilt only at the smile
+    frames shows with its sign, per angle."""
+    import mouth_chain
+
+    rng = np.random.default_rng(0)
+    ref = rng.normal(0.0, 5.0, (10, 3))
+    smile = np.arange(10) < 4
+    rest = np.arange(10) >= 6
+    E = ref + [10.0, -3.0, 1.0]  # a constant offset
+    E[smile, 0] -= 2.5  # pitched up by 2.5 deg at the smile only
+    np.testing.assert_allclose(mouth_chain.pose_shift(E, ref, smile, rest), [-2.5, 0.0, 0.0], atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------- real clips
 PEERS_MISSING = not fidelity.PEERS_PY.exists()
 needs_peers = pytest.mark.skipif(PEERS_MISSING, reason=f"{fidelity.PEERS_PY} missing: run `make peers` "
