@@ -9,10 +9,12 @@ sets of 68 points: dlib's per-frame detection (the peer), the tracker's own land
 features, ``FrameResult.debug["semantic"]``), the tracked landmarks (``FrameResult.landmarks``: the fitted model,
 smoothed, with the performer's landmark offsets) and the fitted identity at zero expression projected at the
 tracked pose (what the expression has to move). Frames are split by MediaPipe's smile (mean of mouthSmileLeft/Right):
-"smile" = above its 90th percentile, "rest" = below its 30th. Per set it prints the mouth width ``|p54 - p48|``
-and the corner lift (the corners above the mid-point of the inner lip points 62/66), both in units of dlib's
-outer-eye-corner distance ``|p45 - p36|`` of the same frame, at rest, at the smile and the difference, the Pearson r
-of the width with MediaPipe's smile, and the inner/outer lip width ratio ``|p64 - p60| / |p54 - p48|`` at rest.
+"smile" = above its 90th percentile and above ``fidelity.IDLE_MP`` (where a clip smiles in fewer than a tenth of its
+frames, the percentile alone takes in faces at rest), "rest" = below its 30th. Per set it prints the mouth width
+``|p54 - p48|`` and the corner lift (the corners above the mid-point of the inner lip points 62/66), both in units of
+dlib's outer-eye-corner distance ``|p45 - p36|`` of the same frame, at rest, at the smile and the difference, the
+Pearson r of the width with MediaPipe's smile, and the inner/outer lip width ratio ``|p64 - p60| / |p54 - p48|``
+at rest.
 Then each mouth corner on its own (:func:`corners`): how far it moves out (away from the mouth's middle) and up
 (change of the mean from rest to smile), in the frame of dlib's outer eye corners of the same frame (origin their
 mid-point, x along p36 -> p45, unit their distance), so that head roll and size drop out: p48 is the performer's
@@ -100,7 +102,7 @@ def chain(name: str) -> str:
     mpn = [str(n) for n in pe["mp_blend_names"]]
     smile = 0.5 * (pe["mp_blendshapes"][fr, mpn.index("mouthSmileLeft")]
                    + pe["mp_blendshapes"][fr, mpn.index("mouthSmileRight")])
-    hi = smile > np.percentile(smile, 90)
+    hi = smile > max(np.percentile(smile, 90), fidelity.IDLE_MP)
     lo = smile < np.percentile(smile, 30)
     dl = pe["dlib_landmarks"][fr].astype(np.float64)
     iod = np.linalg.norm(dl[:, 45] - dl[:, 36], axis=1)
