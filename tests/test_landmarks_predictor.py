@@ -146,6 +146,14 @@ def test_predict_from_shape(sp, samples):
     # batched
     both = sp.predict_from_shape(bgr, np.stack([ref, rotated]))
     assert both.shape == (2, 68, 2) and np.allclose(both[0], again)
+    # the later stages alone: first_stage=0 is the whole cascade; from the converged result the fine stages stay
+    # on the face too, and from the shifted start they still pull it back (less far than the whole cascade)
+    assert np.array_equal(sp.predict_from_shape(bgr, ref, first_stage=0), again)
+    late = sp.predict_from_shape(bgr, ref, first_stage=7)
+    assert nme(late, ref) < 0.02 and not np.array_equal(late, again)
+    assert nme(sp.predict_from_shape(bgr, rotated, first_stage=7), ref) < nme(rotated, ref)
+    with pytest.raises(ValueError, match="first_stage"):
+        sp.predict_from_shape(bgr, ref, first_stage=len(sp._cascades))
 
 
 def test_bad_inputs(sp):

@@ -86,7 +86,7 @@ class _Shift:
     def __init__(self, rows, d):
         self.rows, self.d = list(rows), np.asarray(d, float)
 
-    def predict_from_shape(self, gray, shape, mode="subpixel"):
+    def predict_from_shape(self, gray, shape, mode="subpixel", first_stage=0):
         out = np.array(shape, float)
         out[self.rows] += self.d
         return out

@@ -311,7 +311,7 @@ class ShapePredictor:
         return self._to_image(shape, b, mode)
 
     def predict_from_shape(self, image: np.ndarray, shape, mode: str = "subpixel",
-                           return_box: bool = False):
+                           return_box: bool = False, first_stage: int = 0):
         """Run the cascade starting from a given shape instead of the model's mean shape.
 
         The box is derived from ``shape``: square, with side (= ``right - left``) equal to the
@@ -326,6 +326,8 @@ class ShapePredictor:
                 projected model landmarks or the previous frame's result).
             mode: ``"subpixel"`` (default, float64) or ``"exact"`` (int64, rounded).
             return_box: also return the derived (K, 4) or (4,) float64 boxes.
+            first_stage: run the cascade from this stage on (0 = all of it); a start already close to the
+                face can skip the coarse first stages.
         Returns:
             (P, 2) or (K, P, 2) landmarks in pixels (and the boxes if ``return_box``).
         """
@@ -344,7 +346,9 @@ class ShapePredictor:
         side = (b[:, 2] - b[:, 0])[:, None, None]
         norm = (s - b[:, None, :2]) / side
         start = np.ascontiguousarray(norm.reshape(s.shape[0], 2 * P), dtype=np.float32)
-        out = self._to_image(self._run(img, colour, b, start), b, mode)
+        if not 0 <= int(first_stage) < len(self._cascades):
+            raise ValueError(f"first_stage must be in 0..{len(self._cascades) - 1}, got {first_stage}")
+        out = self._to_image(self._run(img, colour, b, start, int(first_stage)), b, mode)
         if single:
             out, b = out[0], b[0]
         return (out, b) if return_box else out
@@ -393,10 +397,10 @@ class ShapePredictor:
         m = cur.astype(np.float64) @ self._K4  # (K, 4): a, -b, b, a
         return m.astype(np.float32).reshape(-1, 2, 2)
 
-    def _run(self, img: np.ndarray, colour: bool, b: np.ndarray, cur: np.ndarray) -> np.ndarray:
-        """The cascade for K faces; ``cur`` (K, 2P) float32 normalised start shapes."""
+    def _run(self, img: np.ndarray, colour: bool, b: np.ndarray, cur: np.ndarray, first: int = 0) -> np.ndarray:
+        """The cascade for K faces from stage ``first`` on; ``cur`` (K, 2P) float32 normalised start shapes."""
         if cur.shape[0] == 1 and (_REDUCE_OK or _CSR_MATVECS is not None) and self._lut_everywhere:
-            return self._run1(img, colour, b[0], cur[0])[None]
+            return self._run1(img, colour, b[0], cur[0], first)[None]
         H, W = img.shape[:2]
         K = cur.shape[0]
         flat = img.reshape(-1, 3) if colour else img.reshape(-1)
@@ -405,7 +409,7 @@ class ShapePredictor:
         offset = b[:, :2, None] + 0.5
         limits = np.array([W, H], dtype=np.uint64)[None, :, None]
         cur = np.array(cur, dtype=np.float32, order="C")
-        for cas in self._cascades:
+        for cas in self._cascades[first:]:
             M = self._similarity(cur)  # (K, 2, 2) float32
             # pool pixels in normalised space, float32, dlib's order of operations
             p = M[:, :, 0:1] * cas.dx
@@ -451,7 +455,7 @@ class ShapePredictor:
                 cur = _seq_sum0(stack)  # ((cur + leaf_0) + leaf_1) + ... in order
         return cur
 
-    def _run1(self, img: np.ndarray, colour: bool, box: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    def _run1(self, img: np.ndarray, colour: bool, box: np.ndarray, cur: np.ndarray, first: int = 0) -> np.ndarray:
         """:meth:`_run` for one face with 1-D arrays (fewer, cheaper NumPy calls; same
         arithmetic in the same order, so the same result bit for bit)."""
         H, W = img.shape[:2]
@@ -462,7 +466,7 @@ class ShapePredictor:
         lim = np.array([[W], [H]], dtype=np.uintp)
         K4 = self._K4
         cur = np.array(cur, dtype=np.float32)
-        for cas in self._cascades:
+        for cas in self._cascades[first:]:
             M = (cur.astype(np.float64) @ K4).astype(np.float32).reshape(2, 2)  # [[m00, m01], [m10, m11]]
             p = M[:, :1] * cas.dx  # (2, F): m00 dx + m01 dy, m10 dx + m11 dy (float32, in this order)
             p += M[:, 1:] * cas.dy

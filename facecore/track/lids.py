@@ -10,7 +10,9 @@ fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: o
 brow error that moves the whole eye does not enter it.
 
 The lid landmarks are the cascade's run a second time, started from its own result (:meth:`LidStage.relocate`):
-started from its mean shape it leaves the lids part way towards the mean opening. On an eye it cannot see (a
+started from its mean shape it leaves the lids part way towards the mean opening. The second run skips the
+cascade's first ``RELOCATE_FIRST_STAGE`` stages (the coarse ones, which move a mean-shape start onto the face;
+this start is on it already). On an eye it cannot see (a
 closed eye: skin and one lash line) that second run can leave the eye altogether, the whole eye taken up towards
 the brow with its lids apart; such a run moves the eye's corners, which a lid's travel does not, so an eye whose
 corners moved more than ``MAX_CORNER_SHIFT`` of its width is not re-solved (it keeps the fit's lids, as an eye
@@ -35,6 +37,8 @@ MIN_GAP_CHANGE_PX = 1e-3  # a unit that moves the projected gap less than this i
 #: an eye's corners moved further than this fraction of its corner distance by the second cascade run: the run left
 #: the eye (several times what the run moves them on real clips), so its lids are not used
 MAX_CORNER_SHIFT = 0.25
+#: the second cascade run starts at this stage of the cascade (bench/bench_fidelity.py's blink rows hold with it)
+RELOCATE_FIRST_STAGE = 7
 
 
 class LidStage:
@@ -60,7 +64,8 @@ class LidStage:
         lm = np.asarray(lm, float)
         if not hasattr(predictor, "predict_from_shape"):
             return lm
-        out = np.asarray(predictor.predict_from_shape(gray, lm, mode="subpixel"), float)
+        out = np.asarray(predictor.predict_from_shape(gray, lm, mode="subpixel", first_stage=RELOCATE_FIRST_STAGE),
+                         float)
         for (c0, c1), pairs in EYES:
             width = np.linalg.norm(lm[c1] - lm[c0])
             shift = max(np.linalg.norm(out[c] - lm[c]) for c in (c0, c1))
