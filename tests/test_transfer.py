@@ -93,6 +93,7 @@ def test_remeshed_heldout_head_in_cm_y_up(mf, cm_case):
     rep = res.report()
     assert rep["n_fap_keys"] == len(res.keys.fap_ranges) >= 48 and rep["n_arkit_keys"] == 52
     assert rep["landmark_residual_mm"]["rms"] < 3.0 and rep["surface_residual_mm"]["p95"] < 1.0
+    assert rep["folds_beyond_source"] == {}
     truth = truth_fields(m, f, Vh, corr, res.keys)
     face = _face_mask(m, corr)
     worst = {}
@@ -134,11 +135,13 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     assert not extra, extra
 
 
-def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else():
+def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else(monkeypatch):
     """A flat 1 mm grid moved by a smooth field, plus two vertices each pushed 1.6 mm sideways (past their neighbour,
     so the triangles around them turn over, at key value +1 and, pushed the other way, at -1): the fold the source
     does not make is cleared at both key values and only vertices near it move (by less than the push); the fold
-    marked as the source's own and every vertex away from the first fold keep their displacement exactly."""
+    marked as the source's own and every vertex away from the first fold keep their displacement exactly. With no
+    sweeps allowed the folds left are counted instead."""
+    from facecore.transfer import deform
     from facecore.transfer.deform import FoldRepair
     from facecore.transfer.geometry import flipped_triangles
 
@@ -156,15 +159,20 @@ def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else():
     near_theirs = np.isin(tris, idx[12:21, 13:22]).all(1)
     allowed = [f & near_theirs for f in folded]  # the source folds there (and only there)
     assert all((f & ~near_theirs).sum() >= 2 and (f & near_theirs).sum() >= 2 for f in folded)
-    R = FoldRepair(P, tris, np.zeros(len(tris), np.int64), np.ones(n * n, bool))(D, ends, allowed)
+    repair = FoldRepair(P, tris, np.zeros(len(tris), np.int64), np.ones(n * n, bool))
+    R, left = repair(D, ends, allowed)
+    assert left == 0
     for v, ok in zip(ends, allowed):
         after = flipped_triangles(P, P + v * R, tris)
         assert not (after & ~near_theirs).any() and (after == ok).all()
     moved = np.linalg.norm(R - D, axis=1)
     ring = np.abs(P[:, :2] - P[ours, :2]).max(1)  # grid rings around the pushed vertex
     assert moved[ring > 4].max() == 0.0 and 0 < moved.max() < 1.6
-    assert R is not D and FoldRepair(P, tris, np.zeros(len(tris), np.int64), np.ones(n * n, bool))(
-        D, ends, folded) is D  # every fold the source's own: nothing to do
+    same, none = repair(D, ends, folded)  # every fold the source's own: nothing to do
+    assert R is not D and same is D and none == 0
+    monkeypatch.setattr(deform, "UNFOLD_STEPS", 0)
+    R0, left = repair(D, ends, allowed)
+    assert (R0 == D).all() and left == (folded[0] & ~near_theirs | folded[1] & ~near_theirs).sum()
 
 
 def _target_vertex(m, corr, name):
@@ -471,7 +479,9 @@ def test_head_from_another_source_mediapipe_canonical_face(mf):
     folds = {nm: int(flipped_triangles(V, V + res.keys.offsets[j], tri).sum()) for j, nm in enumerate(res.keys.names)}
     print(f"\nMediaPipe face: s {res.reg.s:.4f}, landmark residual {rep['landmark_residual_mm']['rms_trusted']:.1f} mm "
           f"(trusted) / {rep['landmark_residual_mm']['rms']:.1f} (all), surface {rep['surface_residual_mm']['rms']:.2f} "
-          f"mm RMS; keys with folds: { {k: v for k, v in folds.items() if v} }")
+          f"mm RMS; keys with folds: { {k: v for k, v in folds.items() if v} }; beyond the FDT's own (report): "
+          f"{rep['folds_beyond_source']}")
+    assert rep["folds_beyond_source"] == {}
     k = res.keys.names.index
     mid_upper, mid_lower = 0, 17  # MediaPipe vertices on the outer lip midline (dlib 51 and 57)
     lid_upper = 159  # left-image upper lid (the face's right eye)

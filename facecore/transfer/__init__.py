@@ -58,6 +58,8 @@ class TransferResult:
                        "up": [round(float(x), 4) for x in self.reg.facing[1]]},
             "fapu0_target_unit": self.fapu["fapu0_target"],
             "fapu0_model_mm": self.fapu["fapu0_mm"],
+            # the keys that still turn target triangles over where the FDT's field does not (deform.FoldRepair)
+            "folds_beyond_source": dict(self.keys.folds_left),
             "vertices": int(len(self.corr.weight)),
             "vertices_moving": int(moving.sum()),
             "notes": list(self.reg.notes),

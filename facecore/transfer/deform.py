@@ -47,7 +47,7 @@ CG_BATCH = 16  # keys solved together
 # next (the registration's small wrinkles) turn a large motion (the lower lip under jawOpen) by different angles
 # at neighbouring vertices and shear small target triangles over
 ROTATION_SMOOTH = 20
-UNFOLD_STEPS = 60  # projection sweeps of a fold repair (FoldRepair)
+UNFOLD_STEPS = 400  # projection sweeps of a fold repair (FoldRepair)
 UNFOLD_MARGIN = 0.1  # of a triangle's rest area: how far on its own side a repaired triangle is held
 
 
@@ -201,7 +201,8 @@ class FieldTransfer:
     def __call__(self, fields: np.ndarray, scale: np.ndarray | None = None, ends=None) -> np.ndarray:
         """(K,V,3) mm fields on the model -> (K,n,3) displacements of the target's vertices in its frame/unit;
         ``scale`` (K,) multiplies each field (FAPU ratio); ``ends`` (K sequences of key values, default 1.0
-        only): the values at which each key is cleared of folds its source field does not make (:class:`FoldRepair`)."""
+        only): the values at which each key is cleared of folds its source field does not make (:class:`FoldRepair`;
+        ``self.folds_left`` (K,) then holds how many of those each key still has)."""
         F = np.asarray(fields, float)
         scale = np.ones(len(F)) if scale is None else np.asarray(scale, float)
         ends = [(1.0,)] * len(F) if ends is None else [tuple(e) for e in ends]
@@ -228,9 +229,10 @@ class FieldTransfer:
             for _ in range(self.smooth if self.L is not None else 0):
                 out[k] = self.L @ out[k]
         out *= self.corr.weight[None, :, None] * scale[:, None, None]
+        self.folds_left = np.zeros(len(F), np.int64)
         if self.fold is not None:
             for k in range(len(F)):
-                out[k] = self.fold(out[k], ends[k], allowed[k])
+                out[k], self.folds_left[k] = self.fold(out[k], ends[k], allowed[k])
         return self.reg.s * out @ self.reg.R.T
 
 
@@ -279,20 +281,21 @@ class FoldRepair:
         idx = np.repeat(s - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
         return np.unique(self.vt_tri[idx])
 
-    def __call__(self, D: np.ndarray, ends, allowed) -> np.ndarray:
-        """``D`` (n,3) one key's displacement at value 1.0 (model frame, mm) -> the repaired displacement (``D``
-        itself when nothing folds beyond the source; otherwise a new array)."""
+    def __call__(self, D: np.ndarray, ends, allowed) -> tuple:
+        """``D`` (n,3) one key's displacement at value 1.0 (model frame, mm) -> ``(the repaired displacement (``D``
+        itself when nothing folds beyond the source; otherwise a new array), the triangles still turned over
+        beyond the source's at any of ``ends`` when the sweeps ran out)``."""
         side = self._side(D, ends)
         bad = np.zeros(len(self.tris), bool)
         for c, ok in zip(side, allowed):
             bad |= (c <= 0) & (self.area2 > 0) & ~ok
         if not bad.any():
-            return D
+            return D, 0
         D = D.copy()
         work = self._around(np.unique(self.tris[bad]))
         for _ in range(UNFOLD_STEPS):
             if not ((self._side(D, ends, work) <= 0) & (self.area2[work] > 0)).any():
-                break  # nothing turned over any more (the margin is what the steps aim at, not the goal)
+                return D, 0  # nothing turned over any more (the margin is what the steps aim at, not the goal)
             t = self.tris[work]
             verts, corner = np.unique(t, return_inverse=True)
             corner = corner.reshape(t.shape)
@@ -319,7 +322,10 @@ class FoldRepair:
                 D[verts] += dx / (v * np.maximum(cnt, 1.0))[:, None]
                 moved |= cnt > 0
             work = np.union1d(work, self._around(verts[moved]))
-        return D
+        left = np.zeros(len(self.tris), bool)
+        for c, ok in zip(self._side(D, ends), allowed):
+            left |= (c <= 0) & (self.area2 > 0) & ~ok
+        return D, int(left.sum())
 
     def _side(self, D: np.ndarray, ends, tri_idx=None) -> np.ndarray:
         """(len(ends), T') deformed normal of the triangles ``tri_idx`` (default all) at each key value of ``ends``

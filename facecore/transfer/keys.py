@@ -26,10 +26,12 @@ class KeySet:
     slider_min: dict  # name -> slider_min for bidirectional FAP keys
     fap_ranges: dict  # FAP number -> (lower, upper): what ``facecore_fap_ranges`` stores
     kinds: list = field(default_factory=list)  # "fap" / "arkit" per key
+    folds_left: dict = field(default_factory=dict)  # name -> triangles still turned over beyond the source's
 
 
 def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
-    """Every FDT FAP with a positive upper bound at that bound, and every ARKit unit of ``model.exp_basis``."""
+    """Every FDT FAP with a positive upper bound at that bound, and every ARKit unit of ``model.exp_basis``, carried
+    by ``transfer`` (a :class:`facecore.transfer.deform.FieldTransfer`), each cleared of folds at both ends."""
     from facecore.fdt import fap_name
     from facecore.retarget.mapping import ARKIT_NAMES
 
@@ -57,4 +59,5 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
             scale.append(1.0)
             ends.append((1.0,))
     offsets = transfer(np.stack(fields), np.asarray(scale), ends)
-    return KeySet(names=names, offsets=offsets, slider_min=smin, fap_ranges=fr, kinds=kinds)
+    return KeySet(names=names, offsets=offsets, slider_min=smin, fap_ranges=fr, kinds=kinds,
+                  folds_left={nm: int(c) for nm, c in zip(names, transfer.folds_left) if c})
