@@ -139,6 +139,11 @@ def _matrix_to_quat1(R: np.ndarray) -> np.ndarray:
 def quat_to_matrix(q) -> np.ndarray:
     """(..., 4) quaternions ``[w, x, y, z]`` (any norm > 0, normalised here) -> (..., 3, 3) rotations."""
     q = np.asarray(q, dtype=np.float64)
+    if q.shape == (4,):  # one quaternion: the same arithmetic on Python floats
+        w, x, y, z = (q / _norm(q)).tolist()
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     w, x, y, z = np.moveaxis(q / _norm(q), -1, 0)
     m = np.empty(q.shape[:-1] + (3, 3))
     m[..., 0, 0] = 1 - 2 * (y * y + z * z)
