@@ -49,6 +49,7 @@ CG_BATCH = 16  # keys solved together
 ROTATION_SMOOTH = 20
 UNFOLD_STEPS = 400  # projection sweeps of a fold repair (FoldRepair)
 UNFOLD_MARGIN = 0.1  # of a triangle's rest area: how far on its own side a repaired triangle is held
+UNFOLD_RELAX = 1.5  # over-relaxation of the averaged steps (a plain average can stall on a fold between two others)
 
 
 def _smoothstep(x, lo, hi):
@@ -243,14 +244,16 @@ class FoldRepair:
 
     A target triangle folds (:func:`facecore.transfer.geometry.flipped_triangles`) at a key value when its normal
     turns over; the fold is the source's own when the model triangle it corresponds to folds under the source
-    field on the registered shape. Around every other fold the key is projected onto "no triangle turned over":
-    each triangle sharing a vertex with one (and, as vertices move, the triangles around them) is held to keep
-    its deformed normal's component along its rest normal above ``UNFOLD_MARGIN`` of its rest area, and a
-    violated triangle moves its movable vertices by the least change, within its rest plane, that restores it
-    (a Gauss-Newton step on that bilinear constraint; the steps on a vertex averaged, Jacobi style), at every key
-    value of ``ends``, for up to ``UNFOLD_STEPS`` sweeps. A fold at a lip corner or a canthus where the key
-    squeezes the surface together becomes a pleat of steep triangles instead of an overlap. The vertices away
-    from those folds keep their displacement exactly."""
+    field on the registered shape. Around every other fold the key is projected onto "no triangle turned over
+    beyond the source's": each triangle sharing a vertex with one (and, as vertices move, the triangles around
+    them) that is not the source's own fold is held to keep its deformed normal's component along its rest normal
+    above ``UNFOLD_MARGIN`` of its rest area, and a violated triangle moves its movable vertices by the least
+    change, within its rest plane, that restores it (a Gauss-Newton step on that bilinear constraint; the steps on
+    a vertex averaged, Jacobi style, and over-relaxed by ``UNFOLD_RELAX``), at every key value of ``ends``, for
+    up to ``UNFOLD_STEPS`` sweeps. A fold at a lip corner or a canthus where the key squeezes the surface together
+    becomes a pleat of steep triangles instead of an overlap. The source's own folds are left as the source makes
+    them (chasing them moves the surface around them by millimetres and crumples the key's other end), and the
+    vertices away from the repaired folds keep their displacement exactly."""
 
     def __init__(self, points: np.ndarray, tris: np.ndarray, model_tri: np.ndarray, movable: np.ndarray):
         self.P = np.asarray(points, float)
@@ -294,19 +297,20 @@ class FoldRepair:
         D = D.copy()
         work = self._around(np.unique(self.tris[bad]))
         for _ in range(UNFOLD_STEPS):
-            if not ((self._side(D, ends, work) <= 0) & (self.area2[work] > 0)).any():
-                return D, 0  # nothing turned over any more (the margin is what the steps aim at, not the goal)
+            side = self._side(D, ends, work)
+            if not any(((c <= 0) & (self.area2[work] > 0) & ~ok[work]).any() for c, ok in zip(side, allowed)):
+                return D, 0  # nothing turned over beyond the source (the margin is what the steps aim at)
             t = self.tris[work]
             verts, corner = np.unique(t, return_inverse=True)
             corner = corner.reshape(t.shape)
             mv = self.movable[t]
             a, need = self.normal[work], UNFOLD_MARGIN * self.area2[work]
             moved = np.zeros(len(verts), bool)
-            for v in ends:
+            for v, ok in zip(ends, allowed):
                 X = self.P[t] + v * D[t]  # (W,3,3)
                 x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
                 c = np.einsum("nd,nd->n", a, np.cross(x1 - x0, x2 - x0)) - need
-                viol = np.flatnonzero(c < 0)
+                viol = np.flatnonzero((c < 0) & ~ok[work])  # the source's own folds are left as they are
                 if not len(viol):
                     continue
                 av, x0, x1, x2, m3, k3 = a[viol], x0[viol], x1[viol], x2[viol], mv[viol], corner[viol]
@@ -319,7 +323,7 @@ class FoldRepair:
                     for d in range(3):
                         dx[:, d] += np.bincount(k3[:, i], w * g[i][:, d], minlength=len(verts))
                     cnt += np.bincount(k3[:, i], m3[:, i], minlength=len(verts))
-                D[verts] += dx / (v * np.maximum(cnt, 1.0))[:, None]
+                D[verts] += UNFOLD_RELAX * dx / (v * np.maximum(cnt, 1.0))[:, None]
                 moved |= cnt > 0
             work = np.union1d(work, self._around(verts[moved]))
         left = np.zeros(len(self.tris), bool)
