@@ -115,14 +115,29 @@ def test_remeshed_heldout_head_in_cm_y_up(mf, cm_case):
     assert arkit_face < 1.5, sorted(((n, worst[n]) for n in arkit), key=lambda kv: -kv[1][0])[:5]
 
 
+def _mean_head_field(m, f, keyset, nm):
+    """(V,3) mm: the key's source on the model's own mean head at key value 1 (the FDT's field at the range bound,
+    or the ARKit unit)."""
+    from facecore.fdt import fap_name
+
+    for i, k in enumerate(int(x) for x in f.fap_ids):
+        if k in keyset.fap_ranges and fap_name(k) == nm:
+            return keyset.fap_ranges[k][1] * np.asarray(f.basis[i], float)
+    return np.asarray(m.exp_basis[list(m.exp_names).index(nm)], float)
+
+
 @pytest.mark.slow
 def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
+    """No key end turns more of the remeshed head's triangles over than the FDT's own field does there, and a key
+    end that turns any over is one whose source folds the model's own mean head too (a fold the FDT makes only on
+    another face's shape is not copied)."""
     from facecore.transfer.geometry import flipped_triangles
 
     m, f = mf
     P, F2, corr, Vh, S, res = cm_case
     truth = truth_fields(m, f, Vh, corr, res.keys)
-    extra = {}
+    X, T = np.asarray(m.mean, float), np.asarray(m.triangles)
+    extra, not_own = {}, {}
     for j, nm in enumerate(res.keys.names):
         if nm.endswith("_ear"):
             continue
@@ -132,7 +147,10 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
                 own = flipped_triangles(P, P + val * truth[nm], F2).sum()
                 if ours > own:
                     extra[(nm, val)] = (int(ours), int(own))
+                if ours and not flipped_triangles(X, X + val * _mean_head_field(m, f, res.keys, nm), T).any():
+                    not_own[(nm, val)] = int(ours)
     assert not extra, extra
+    assert not not_own, not_own
 
 
 def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else(monkeypatch):

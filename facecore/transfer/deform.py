@@ -24,8 +24,9 @@ vertices of a small triangle at a lip corner or a canthus land on two sides of t
 millimetre apart, and turn the triangle over; a triangle's own edges then all follow one gradient.
 
 Last, each key is repaired locally (:class:`FoldRepair`) at both ends of its range: a target triangle it turns over
-where the source field does not turn the corresponding model triangle over is put back on its own side by moving
-only the vertices around such folds, within the triangles' rest planes; every other vertex keeps its value.
+where the source field does not turn the corresponding model triangle over both on the model's own mean head and
+on the registered shape is put back on its own side by moving only the vertices around such folds, within the
+triangles' rest planes; every other vertex keeps its value.
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ class FieldTransfer:
 
             self.L = (0.5 * sparse.identity(len(deg)) + 0.5 * sparse.diags(1.0 / deg) @ A).tocsr()
         self.tris = np.asarray(model.triangles, np.int64)
+        self.mean = np.asarray(model.mean, float)
         self.reg = reg
         self.corr = corr
         self.rot = local_rotations(np.asarray(model.mean, float), reg.shape, self.tris,
@@ -199,13 +201,17 @@ class FieldTransfer:
             rr = rr_new
         return x
 
-    def __call__(self, fields: np.ndarray, scale: np.ndarray | None = None, ends=None) -> np.ndarray:
+    def __call__(self, fields: np.ndarray, scale: np.ndarray | None = None, ends=None,
+                 own_scale: np.ndarray | None = None) -> np.ndarray:
         """(K,V,3) mm fields on the model -> (K,n,3) displacements of the target's vertices in its frame/unit;
         ``scale`` (K,) multiplies each field (FAPU ratio); ``ends`` (K sequences of key values, default 1.0
-        only): the values at which each key is cleared of folds its source field does not make (:class:`FoldRepair`;
+        only): the values at which each key is cleared of folds its source field does not make both on the model's
+        own mean head (the field multiplied there by ``own_scale`` (K,; default ``scale``)) and on the registered
+        shape (:class:`FoldRepair`;
         ``self.folds_left`` (K,) then holds how many of those each key still has)."""
         F = np.asarray(fields, float)
         scale = np.ones(len(F)) if scale is None else np.asarray(scale, float)
+        own_scale = scale if own_scale is None else np.asarray(own_scale, float)
         ends = [(1.0,)] * len(F) if ends is None else [tuple(e) for e in ends]
         allowed = [None] * len(F)
         out = np.empty((len(F), len(self._vid), 3))
@@ -215,8 +221,9 @@ class FieldTransfer:
         for k in range(len(F)):  # one field at a time: (n,3,3) temporaries instead of (K,n,3,3)
             Fr = np.einsum("vij,vj->vi", self.rot, F[k])  # turned into the registered shape's local frames
             out[k] = np.einsum("nc,ncd->nd", self.corr.bary, Fr[self._vid])
-            if self.fold is not None:  # where the source folds: its own triangles on the registered shape
-                allowed[k] = [self.fold.source_folds(self.reg.shape, self.reg.shape + v * scale[k] * Fr, self.tris)
+            if self.fold is not None:  # the source's own folds: on its own mean head and on the registered shape
+                allowed[k] = [self.fold.source_folds(self.mean, self.mean + v * own_scale[k] * F[k], self.tris)
+                              & self.fold.source_folds(self.reg.shape, self.reg.shape + v * scale[k] * Fr, self.tris)
                               for v in ends[k]]
             if self.solve is not None:
                 d[:, k] = out[k, self.active]
@@ -244,16 +251,18 @@ class FoldRepair:
 
     A target triangle folds (:func:`facecore.transfer.geometry.flipped_triangles`) at a key value when its normal
     turns over; the fold is the source's own when the model triangle it corresponds to folds under the source
-    field on the registered shape. Around every other fold the key is projected onto "no triangle turned over
-    beyond the source's": each triangle sharing a vertex with one (and, as vertices move, the triangles around
-    them) that is not the source's own fold is held to keep its deformed normal's component along its rest normal
-    above ``UNFOLD_MARGIN`` of its rest area, and a violated triangle moves its movable vertices by the least
-    change, within its rest plane, that restores it (a Gauss-Newton step on that bilinear constraint; the steps on
-    a vertex averaged, Jacobi style, and over-relaxed by ``UNFOLD_RELAX``), at every key value of ``ends``, for
-    up to ``UNFOLD_STEPS`` sweeps. A fold at a lip corner or a canthus where the key squeezes the surface together
-    becomes a pleat of steep triangles instead of an overlap. The source's own folds are left as the source makes
-    them (chasing them moves the surface around them by millimetres and crumples the key's other end), and the
-    vertices away from the repaired folds keep their displacement exactly."""
+    field both on the model's mean head (what the source does by itself) and on the registered shape (what it
+    does on this face; a fold of only one of the two is the other face's). Around every other fold the key is
+    projected onto "no triangle turned over beyond the source's": each triangle sharing a vertex with one (and, as
+    vertices move, the triangles around them) that is not the source's own fold is held to keep its deformed
+    normal's component along its rest normal above ``UNFOLD_MARGIN`` of its rest area, and a violated triangle
+    moves its movable vertices by the least change, within its rest plane, that restores it (a Gauss-Newton step
+    on that bilinear constraint; the steps on a vertex averaged, Jacobi style, and over-relaxed by
+    ``UNFOLD_RELAX``), at every key value of ``ends``, for up to ``UNFOLD_STEPS`` sweeps. A fold at a lip corner
+    or a canthus where the key squeezes the surface together becomes a pleat of steep triangles instead of an
+    overlap. The source's own folds are left as the source makes them (chasing them moves the surface around them
+    by millimetres and crumples the key's other end), and the vertices away from the repaired folds keep their
+    displacement exactly."""
 
     def __init__(self, points: np.ndarray, tris: np.ndarray, model_tri: np.ndarray, movable: np.ndarray):
         self.P = np.asarray(points, float)

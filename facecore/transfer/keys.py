@@ -36,7 +36,7 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
     from facecore.retarget.mapping import ARKIT_NAMES
 
     ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
-    names, scale, fields, kinds, smin, fr, ends = [], [], [], [], {}, {}, []
+    names, scale, own, fields, kinds, smin, fr, ends = [], [], [], [], [], {}, {}, []
     for i, k in enumerate(ids):
         lo, hi = ranges.get(k, tuple(fdt.ranges[i]))
         if hi <= 0:
@@ -46,6 +46,7 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
         kinds.append("fap")
         fields.append(np.asarray(fdt.basis[i], float))
         scale.append(hi * fapu["ratio"][i])
+        own.append(hi)  # the key's range bound on the FDT's own (mean) head
         fr[k] = (float(lo), float(hi))
         if lo < 0:
             smin[nm] = max(-10.0, float(lo / hi))
@@ -57,7 +58,8 @@ def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
             kinds.append("arkit")
             fields.append(np.asarray(model.exp_basis[j], float))
             scale.append(1.0)
+            own.append(1.0)
             ends.append((1.0,))
-    offsets = transfer(np.stack(fields), np.asarray(scale), ends)
+    offsets = transfer(np.stack(fields), np.asarray(scale), ends, np.asarray(own))
     return KeySet(names=names, offsets=offsets, slider_min=smin, fap_ranges=fr, kinds=kinds,
                   folds_left={nm: int(c) for nm, c in zip(names, transfer.folds_left) if c})
