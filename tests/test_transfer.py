@@ -130,27 +130,37 @@ def _mean_head_field(m, f, keyset, nm):
 def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     """No key end turns more of the remeshed head's triangles over than the FDT's own field does there, and a key
     end that turns any over is one whose source folds the model's own mean head too (a fold the FDT makes only on
-    another face's shape is not copied)."""
+    another face's shape is not copied). Measured as the project's own head is (GeometryCheck, through the
+    transfer's own target -> model triangle map): the only key ends with flips outside the triangles the artist-made
+    targets fold by design are the lower-lip FAPs at their jaw-travel (downward) end, as on the demo avatar."""
+    from facecore.fdt import fap_name
+    from facecore.retarget.avatar_spec import JAW_TRAVEL_FAPS, GeometryCheck
     from facecore.transfer.geometry import flipped_triangles
 
     m, f = mf
     P, F2, corr, Vh, S, res = cm_case
     truth = truth_fields(m, f, Vh, corr, res.keys)
     X, T = np.asarray(m.mean, float), np.asarray(m.triangles)
-    extra, not_own = {}, {}
+    judged = GeometryCheck(m).judged[res.model_tri]  # target triangles GeometryCheck would judge for flips
+    jaw_ends = {(fap_name(k), res.keys.slider_min.get(fap_name(k), 0.0)) for k in JAW_TRAVEL_FAPS}
+    extra, not_own, judged_flips = {}, {}, {}
     for j, nm in enumerate(res.keys.names):
         if nm.endswith("_ear"):
             continue
         for val in (1.0, res.keys.slider_min.get(nm, 0.0)):
             if val:
-                ours = flipped_triangles(P, P + val * res.keys.offsets[j] / S, F2).sum()
+                flipped = flipped_triangles(P, P + val * res.keys.offsets[j] / S, F2)
+                ours = flipped.sum()
                 own = flipped_triangles(P, P + val * truth[nm], F2).sum()
+                if (flipped & judged).any() and (nm, val) not in jaw_ends:
+                    judged_flips[(nm, val)] = int((flipped & judged).sum())
                 if ours > own:
                     extra[(nm, val)] = (int(ours), int(own))
                 if ours and not flipped_triangles(X, X + val * _mean_head_field(m, f, res.keys, nm), T).any():
                     not_own[(nm, val)] = int(ours)
     assert not extra, extra
     assert not not_own, not_own
+    assert not judged_flips, judged_flips
 
 
 def test_fold_repair_clears_folds_the_source_does_not_make_and_nothing_else(monkeypatch):

@@ -34,6 +34,7 @@ class TransferResult:
     fapu: dict
     keys: keys.KeySet
     surface_residual_mm: np.ndarray  # target vertices near the head: distance to the registered surface
+    model_tri: np.ndarray | None = None  # (m,) each target triangle's model triangle (deform.FieldTransfer.model_tri)
 
     def report(self) -> dict:
         r = self.reg.landmark_residual_mm
@@ -86,4 +87,5 @@ def transfer(target_V, target_tris, target_lm, model=None, fdt=None, weights=Non
     ft = deform.FieldTransfer(model, reg, corr, np.asarray(target_tris, np.int64), smooth)
     ks = keys.build(model, fdt, ft, fp, ranges if ranges is not None else keys.key_ranges(model, fdt))
     near = corr.distance_mm[corr.weight > 0.999]
-    return TransferResult(reg=reg, corr=corr, fapu=fp, keys=ks, surface_residual_mm=near)
+    return TransferResult(reg=reg, corr=corr, fapu=fp, keys=ks, surface_residual_mm=near,
+                          model_tri=getattr(ft, "model_tri", None))
