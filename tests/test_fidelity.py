@@ -198,14 +198,13 @@ _PITCHR = "pitch r below 0.9 (item 2)"
 # (clip, metric) -> reason: the targets not met (baseline c66c900; rows that have passed since are asserted)
 KNOWN_FAILING = {
     **{(c, "pose_offset"): _POSE for c in fidelity.CLIPS},
-    **{(c, "pose_after"): _AFTER for c in fidelity.CLIPS},
-    ("cap13", "r_pitch"): _PITCHR, ("carphone", "r_pitch"): _PITCHR,
+    ("cap12", "pose_after"): _AFTER, ("carphone", "pose_after"): _AFTER,
+    ("carphone", "r_pitch"): _PITCHR,
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
     ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("cap12", "slope_eyeBlinkRight"): _BLINK,
     ("carphone", "slope_eyeBlinkLeft"): "MediaPipe reads a small blink where the eye is shut in the picture and "
                                         "facecore closes it (frame 113, head rolled): the slope goes above 1.4 (item 3)",
-    ("carphone", "lag_yaw_dl"): "yaw onsets lag per-frame dlib+PnP on the small carphone clip, not MediaPipe (item 4)",
 }
 
 

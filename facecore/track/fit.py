@@ -108,6 +108,15 @@ def basis_at(model: DeformableModel, name: str, pts: SurfacePoints) -> np.ndarra
     return np.asarray(W @ flat).reshape(N, 3, B.shape[0])
 
 
+def rigid_weight(exp_pts: np.ndarray, exp_sigma: np.ndarray, rigid_mm: float) -> np.ndarray:
+    """(N,) weight in ``(0, 1]`` of each point for a rigid pose: ``1 / (1 + v / rigid_mm^2)`` with ``v`` (mm^2) the
+    variance of the point's position under the expression prior, ``sum_k sigma_k^2 |phi_k|^2`` (``exp_pts``
+    (N, 3, K) mm per unit, ``exp_sigma`` (K,)). A point the expression can move by more than ``rigid_mm`` says
+    little about the head's pose: a pose that used it fully could take a deformation for a head turn."""
+    v = np.einsum("ndk,k->n", np.square(exp_pts), np.square(np.asarray(exp_sigma, float)))
+    return 1.0 / (1.0 + v / float(rigid_mm) ** 2)
+
+
 def fit_frame(model: DeformableModel, corr: Correspondences, camera, R, T, a_exp, *, a_id=None,
               fit_identity: bool = False, neutral: np.ndarray | None = None, cfg: FitConfig | None = None,
               pose_prior=None, exp_prev=None) -> FitResult:

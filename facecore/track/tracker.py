@@ -22,8 +22,15 @@ Per tracked frame (thesis method):
 7. **Landmark offsets** of the performer (``facecore.track.lmoffset``), over the ``offset_frames`` good frames
    after the identity is fixed, then held: the reported 68 landmarks are the model's points plus these offsets
    (the model's landmark table cannot reproduce every performer's landmark layout).
-   The pose fit does not use them: estimated at the tracked pose they would lock in its pitch error.
-8. **Reported values** are smoothed causally (``facecore.track.smoothing``, One-Euro on the pose about the face
+   The fit does not use them; the reported rotation does (step 8), relative to the pose they were estimated at.
+8. **Reported head rotation** (once the landmark offsets are known): the fitted pose refined on the located
+   landmarks alone, at the fitted shape plus the offsets, each landmark weighted by how little the expression can
+   move it (``_rigid_pose``, ``fit.rigid_weight``: the weight halves at a displacement of one residual unit,
+   ``FitConfig.unit_mm``): the rigid pose from the stable points. The fit
+   on every cue trades a head pitch for a deformation (brows, nose base, mouth units) and carries the previous
+   frame's pose in its interest points; its translation of the face centre is kept. The tracking state keeps
+   the fit's pose.
+9. **Reported values** are smoothed causally (``facecore.track.smoothing``, One-Euro on the pose about the face
    centre and on the expression by face region; ``output_min_cutoff_hz``, ``output_lag_mm``): the
    ``FrameResult`` carries the filtered pose and expression and the landmarks projected from them, while the fit
    of the next frame starts from the unfiltered state. The filter restarts at every (re)initialisation and loss.
@@ -50,14 +57,14 @@ from .priors import observable_exp_sigma
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, is_flip
 from .deformable import DeformableModel, SurfacePoints
-from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame
+from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, basis_at, fit_frame, rigid_weight
 from .identity import IdentityAccumulator
 from .interest import face_corners, match_lk
 from .keyframes import Keyframe, KeyframeStore
 from .lids import LidStage
 from .lmoffset import LandmarkOffsets
 from .meshmap import render
-from .pose import matrix_to_euler, matrix_to_quat
+from .pose import matrix_to_euler, matrix_to_quat, refine_pose
 from .posit import solve_pnp
 from .ransac import ransac_pose
 from . import semantic
@@ -332,13 +339,14 @@ class Tracker:
                            self.camera.focal_px, self.identity.copy(), nan(self.model.k_exp, np.nan),
                            nan((68, 2), np.nan), timings=timings)
 
-    def _result(self, index, time, status, conf, V, counts, debug, a_report=None) -> FrameResult:
+    def _result(self, index, time, status, conf, V, counts, debug, a_report=None, pose_report=None) -> FrameResult:
         if status == "reinit":
             self.smoother.reset()
         # reported: the smoothed pose and expression (``a_report``: the expression to report instead of the
         # tracking state's, e.g. with the lid stage's lids) and the landmarks projected from them (the tracking
         # state self.R, self.T, self.a_exp stays unfiltered)
-        R, T, a_exp = self.smoother(time, self.R, self.T, self.a_exp if a_report is None else a_report)
+        R, T = (self.R, self.T) if pose_report is None else pose_report
+        R, T, a_exp = self.smoother(time, R, T, self.a_exp if a_report is None else a_report)
         V = self._shape(a_exp)
         pts = self._landmark_points(V, R, T, offsets=self.cfg.landmark_offsets)
         lm = self._project(pts, V, R, T)
@@ -518,6 +526,8 @@ class Tracker:
         except (ValueError, np.linalg.LinAlgError):
             self._reset_tracking()
             return self._lost(index, time, timings)
+        # 5a. the reported head pose: rigid, from the stable landmarks (step 8 of the module docstring)
+        pose_report = self._rigid_pose(sem, sel, res) if self._offsets_known() else None
         # 5b. each eye's opening from its own lid landmarks (facecore.track.lids): reported, not fed back
         a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera,
                                    self.lids.relocate(self.predictor, gray, lm), inside)
@@ -563,7 +573,27 @@ class Tracker:
                 self.lm_offset = self.lm_acc.solve()
         # 6. new interest points for the next frame
         self._new_interest(gray, V, index, conf if status == "ok" else 0.0, timings)
-        return self._result(index, time, status, conf, V, counts, debug, a_report)
+        return self._result(index, time, status, conf, V, counts, debug, a_report, pose_report)
+
+    def _offsets_known(self) -> bool:
+        return self.cfg.landmark_offsets and self.lm_acc.n_frames >= self.cfg.offset_frames
+
+    def _rigid_pose(self, sem: Correspondences, rows: np.ndarray, res):
+        """``(R, T)``: the fitted pose refined on the located landmarks ``sem`` (dlib numbers ``rows``) alone, at the fitted shape moved by
+        the performer's landmark offsets, each landmark weighted by how little the expression moves it
+        (``fit.rigid_weight``; half weight at one residual unit, ``unit_mm``), the fit's inliers only."""
+        V = self.model.shape(neutral=self.neutral, a_exp=res.a_exp)
+        pts = sem.points.with_offset(self.lm_offset[rows])
+        w = sem.weight * res.active[:len(sem)] * rigid_weight(basis_at(self.model, "exp_basis", sem.points),
+                                                              self.model.exp_sigma, self.cfg.fit.unit_mm)
+        if np.count_nonzero(w) < 6:
+            return None
+        R, _, _, _ = refine_pose(res.R, res.T, pts.eval(V), sem.uv, self.camera, weights=w,
+                                 T_rho=self.cfg.fit.T_rho, unit_mm=self.cfg.fit.unit_mm,
+                                 iters=self.cfg.fit.pose_iters)
+        # the rotation only: the face centre stays where the fit on every cue puts it
+        c = self.smoother.centre
+        return R, res.R @ c + res.T - R @ c
 
     def _new_interest(self, gray, V, index, conf, timings):
         t = _time.perf_counter()
