@@ -203,8 +203,6 @@ KNOWN_FAILING = {
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
     ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("cap12", "slope_eyeBlinkRight"): _BLINK,
-    ("carphone", "slope_eyeBlinkLeft"): "MediaPipe reads a small blink where the eye is shut in the picture and "
-                                        "facecore closes it (frame 113, head rolled): the slope goes above 1.4 (item 3)",
 }
 
 

@@ -200,9 +200,10 @@ def test_hand_over_face_lowers_confidence_and_recovers(hand_over_face):
 
 @pytest.mark.xfail(strict=False, reason="the occluded frames' confidence drops (0.69 -> ~0.47) but stays above "
                    "LOW_CONFIDENCE: the cascade still puts plausible points on the flat occluder and the model "
-                   "fits them, so no frame is flagged (issue 11: a flag on occlusion needs a per-region image check)")
+                   "fits them, so at most a frame or two of the 30 are flagged (issue 11: a flag on occlusion needs a per-region image check)")
 def test_hand_over_face_is_flagged(hand_over_face):
     r0, res = hand_over_face
     flag_occ = np.mean([r.status != "ok" for r in res[100:130]])
     flag_clean = np.mean([r.status != "ok" for r in r0[100:130]])
-    assert flag_occ > flag_clean
+    # most occluded frames flagged, not one re-initialisation among them
+    assert flag_occ >= 0.5 and flag_occ > flag_clean
