@@ -65,12 +65,17 @@ def test_a_shift_of_the_whole_eye_does_not_change_its_opening(setup):
     np.testing.assert_allclose(a, b, atol=1e-9)
 
 
-def test_an_eye_with_a_point_outside_the_picture_keeps_the_fit(setup):
-    dm, pts, stage, cam = setup
+def _both_eyes_at(dm, pts, cam, blink):
+    """A frontal head at 600 mm with both eyes at ``blink``: ``(R, T, uv)`` of its 68 landmarks."""
     R, T = euler_to_matrix(np.zeros(3)), np.array([0.0, 0.0, 600.0])
     truth = np.zeros(dm.k_exp)
-    truth[_k(dm, "eyeBlinkRight")] = truth[_k(dm, "eyeBlinkLeft")] = 0.8
-    uv = _observe(dm, pts, cam, truth, R, T)
+    truth[_k(dm, "eyeBlinkRight")] = truth[_k(dm, "eyeBlinkLeft")] = blink
+    return R, T, _observe(dm, pts, cam, truth, R, T)
+
+
+def test_an_eye_with_a_point_outside_the_picture_keeps_the_fit(setup):
+    dm, pts, stage, cam = setup
+    R, T, uv = _both_eyes_at(dm, pts, cam, 0.8)
     valid = np.ones(68, bool)
     valid[38] = False  # an upper lid point of dlib's 36-41 eye (the face's right)
     start = np.zeros(dm.k_exp)
@@ -96,10 +101,7 @@ def test_a_second_run_that_leaves_the_eye_keeps_the_fitted_lids(setup):
     # the second cascade run takes dlib's 36-41 eye half an eye width up (the whole eye: corners too): that eye is
     # left as fitted, the other one is re-solved from its lids
     dm, pts, stage, cam = setup
-    R, T = euler_to_matrix(np.zeros(3)), np.array([0.0, 0.0, 600.0])
-    truth = np.zeros(dm.k_exp)
-    truth[_k(dm, "eyeBlinkRight")] = truth[_k(dm, "eyeBlinkLeft")] = 0.8
-    uv = _observe(dm, pts, cam, truth, R, T)
+    R, T, uv = _both_eyes_at(dm, pts, cam, 0.8)
     width = np.linalg.norm(uv[39] - uv[36])
     gray = np.zeros((480, 640), np.uint8)
     lids = LidStage.relocate(_Shift(range(36, 42), [0.0, -0.5 * width]), gray, uv)
