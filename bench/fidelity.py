@@ -54,6 +54,7 @@ IDLE_MP = 0.05
 IDLE_FC = 0.1
 SMILE_VARIES_STD = 0.05
 N_ONSETS = 5
+BROWS = ("browInnerUp", "browOuterUpLeft", "browOuterUpRight", "browDownLeft", "browDownRight")  # info rows
 LAG_WINDOW = 8
 LAG_MAX = 5
 
@@ -448,6 +449,7 @@ def evaluate(name: str, track, clip, pe: dict) -> ClipResult:
                             ">= 0.7" if varies else "n/a (MP std<.05)",
                             bool(np.isfinite(c["r"]) and c["r"] >= 0.7) if varies else None,
                             f"med {c['fc_median']:.2f}/{c['mp_median']:.2f} std {c['fc_std']:.2f}/{c['mp_std']:.2f}"))
+    res.rows.extend(info_rows(name, chan, BROWS))
     idle = [c for c in res.channels if c["idle"]]
     bad = [c["name"] for c in idle if not c["idle_ok"]]
     res.rows.append(Row(name, "idle", "arkit: idle channels with facecore median<0.1", len(idle) - len(bad),
@@ -519,6 +521,18 @@ def evaluate(name: str, track, clip, pe: dict) -> ClipResult:
                                       "jawOpen", "browInnerUp")},
                   "ear": -ear}
     return res
+
+
+def info_rows(clip_name: str, chan: dict, names) -> list:
+    """Information rows (no target) for the ARKit channels ``names``: facecore's r vs MediaPipe's blendshape
+    (``r_<name>``) with both medians and spreads as detail; ``chan``: {name: channel dict of :func:`evaluate`}."""
+    rows = []
+    for cname in names:
+        c = chan[cname]
+        rows.append(Row(clip_name, f"r_{cname}", f"arkit: {cname} r (info)", c["r"], "", None,
+                        f"med {c['fc_median']:.2f}/{c['mp_median']:.2f} std {c['fc_std']:.2f}/{c['mp_std']:.2f}",
+                        "r"))
+    return rows
 
 
 # ---------------------------------------------------------------------------------------------- output

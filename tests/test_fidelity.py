@@ -69,6 +69,25 @@ def test_slope_and_pearson():
     assert np.isnan(fidelity.pearson(x, np.zeros(50)))
 
 
+def test_brow_info_rows_carry_each_channel_without_a_target():
+    from facecore.fap import arkit
+
+    rng = np.random.default_rng(5)
+    mp = rng.uniform(0, 1, (40, len(fidelity.BROWS)))
+    fc = 0.5 * mp + 0.2  # perfectly correlated, half the spread
+    fc[:, -1] = -mp[:, -1]
+    chan = {n: {"name": n, "r": fidelity.pearson(fc[:, k], mp[:, k]), "fc_median": float(np.median(fc[:, k])),
+                "mp_median": float(np.median(mp[:, k])), "fc_std": float(fc[:, k].std()),
+                "mp_std": float(mp[:, k].std())} for k, n in enumerate(fidelity.BROWS)}
+    rows = fidelity.info_rows("clip", chan, fidelity.BROWS)
+    assert set(fidelity.BROWS) <= set(arkit.NAMES)
+    assert [r.metric for r in rows] == [f"r_{n}" for n in fidelity.BROWS]
+    assert all(r.passed is None and r.target == "" for r in rows)
+    assert [round(r.value, 6) for r in rows] == [1.0] * (len(rows) - 1) + [-1.0]
+    assert rows[0].peers == f"med {np.median(fc[:, 0]):.2f}/{np.median(mp[:, 0]):.2f} " \
+                           f"std {fc[:, 0].std():.2f}/{mp[:, 0].std():.2f}"
+
+
 def test_pitch_subsets_pnp_recovers_a_known_pose():
     """bench/pitch_subsets.py's PnP on a subset: a layout projected at a known pose gives that pose back."""
     import pitch_subsets
