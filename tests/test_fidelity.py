@@ -88,6 +88,24 @@ def test_brow_info_rows_carry_each_channel_without_a_target():
                            f"std {fc[:, 0].std():.2f}/{mp[:, 0].std():.2f}"
 
 
+def test_brow_chain_heights_in_the_eye_frame():
+    """bench/brow_chain.py: brow heights above the outer-eye-corner line, in that distance, whatever the roll,
+    scale and position of the face in the image."""
+    import brow_chain
+
+    rng = np.random.default_rng(7)
+    face = rng.normal(0, 1, (68, 2))  # face frame: x to the performer's left, y up, eye corners at (-/+0.5, 0)
+    face[36], face[45] = (-0.5, 0.0), (0.5, 0.0)
+    face[17:27, 1] = np.linspace(0.1, 0.4, 10)
+    P = []
+    for roll, scale, shift in ((0.0, 80.0, (200, 150)), (25.0, 40.0, (50, 90)), (-40.0, 120.0, (300, 20))):
+        a = np.radians(roll)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        P.append((face * [1.0, -1.0]) @ R.T * scale + shift)  # image y down
+    h = brow_chain.brow_heights(np.array(P))
+    np.testing.assert_allclose(h, np.tile(face[17:27, 1], (3, 1)), atol=1e-12)
+
+
 def test_pitch_subsets_pnp_recovers_a_known_pose():
     """bench/pitch_subsets.py's PnP on a subset: a layout projected at a known pose gives that pose back."""
     import pitch_subsets
