@@ -231,12 +231,10 @@ _SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dl
           "finds the smile there; bench/mouth_chain.py measures both, per corner (item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
-_PITCHR = "pitch r below 0.9 (item 2)"
 # (clip, metric) -> reason: the targets not met (baseline c66c900; rows that have passed since are asserted)
 KNOWN_FAILING = {
     **{(c, "pose_offset"): _POSE for c in fidelity.CLIPS},
     ("cap12", "pose_after"): _AFTER, ("carphone", "pose_after"): _AFTER,
-    ("carphone", "r_pitch"): _PITCHR,
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
     ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("cap12", "slope_eyeBlinkRight"): _BLINK,
