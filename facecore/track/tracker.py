@@ -23,8 +23,8 @@ Per tracked frame (thesis method):
    after the identity is fixed, then held: the reported 68 landmarks are the model's points plus these offsets
    (the model's landmark table cannot reproduce every performer's landmark layout).
    The fit does not use them; the reported rotation does (step 8), relative to the pose they were estimated at.
-8. **Reported head rotation** (from the first solved landmark offsets on, ``OFFSET_MIN_FRAMES``, with the
-   offsets accumulated so far: estimated at the fitted pose, they take over from it without a jump): the fitted
+8. **Reported head rotation** (once ``RIGID_POSE_FRAMES`` frames of landmark offsets are in, with the offsets
+   accumulated so far: estimated at the fitted pose, they take over from it without a jump): the fitted
    pose refined on the located landmarks alone, at the fitted shape plus the offsets, each landmark weighted by
    how little the expression can move it (``_rigid_pose``, ``fit.rigid_weight``: the weight halves at a
    displacement of one residual unit, ``FitConfig.unit_mm``): the rigid pose from the stable points. The fit on
@@ -95,7 +95,8 @@ EXP_OBSERVABILITY_FLOOR = 0.05  # per-unit expression priors from observability 
 MIN_MATCH_FRACTION = 0.35  # interest/silhouette match rate below which the confidence is scaled down
 LOST_AFTER = 5  # consecutive low-confidence frames before declaring the face lost
 OFFSET_SIGMA_MM = 3.0  # prior standard deviation of a per-performer landmark offset, mm
-OFFSET_MIN_FRAMES = 3  # accumulated frames before the landmark offsets are solved and the reported pose uses them
+OFFSET_MIN_FRAMES = 3  # accumulated frames before the landmark offsets are solved
+RIGID_POSE_FRAMES = 10  # accumulated offset frames before the reported rotation uses them (fewer: noisier offsets)
 
 
 @dataclass
@@ -578,7 +579,7 @@ class Tracker:
         return self._result(index, time, status, conf, V, counts, debug, a_report, pose_report)
 
     def _offsets_known(self) -> bool:
-        return self.cfg.landmark_offsets and self.lm_acc.n_frames >= OFFSET_MIN_FRAMES
+        return self.cfg.landmark_offsets and self.lm_acc.n_frames >= RIGID_POSE_FRAMES
 
     def _rigid_pose(self, sem: Correspondences, rows: np.ndarray, res):
         """``(R, T)``: the fitted pose refined on the located landmarks ``sem`` (dlib numbers ``rows``) alone, at the fitted shape moved by
