@@ -582,9 +582,10 @@ class Tracker:
         return self.cfg.landmark_offsets and self.lm_acc.n_frames >= RIGID_POSE_FRAMES
 
     def _rigid_pose(self, sem: Correspondences, rows: np.ndarray, res):
-        """``(R, T)``: the fitted pose refined on the located landmarks ``sem`` (dlib numbers ``rows``) alone, at the fitted shape moved by
-        the performer's landmark offsets, each landmark weighted by how little the expression moves it
-        (``fit.rigid_weight``; half weight at one residual unit, ``unit_mm``), the fit's inliers only."""
+        """``(R, T)`` (camera frame, mm): the fitted pose refined on the located landmarks ``sem`` (dlib numbers
+        ``rows``) alone, at the fitted shape moved by the performer's landmark offsets, each landmark weighted by how
+        little the expression moves it (``fit.rigid_weight``; half weight at one residual unit, ``unit_mm``), the
+        fit's inliers only; None with fewer than six weighted landmarks."""
         V = self.model.shape(neutral=self.neutral, a_exp=res.a_exp)
         pts = sem.points.with_offset(self.lm_offset[rows])
         w = sem.weight * res.active[:len(sem)] * rigid_weight(basis_at(self.model, "exp_basis", sem.points),
