@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv  # LAPACK's LU solve, without numpy.linalg's per-call wrapping
 
-from .robust import DEFAULT_T, DEFAULT_UNIT_MM, MIN_UNIT_PX, normalised_sq, rho, unit_px
+from .robust import DEFAULT_T, DEFAULT_UNIT_MM, normalised_sq, rho, unit_px
+from .shape import lu_solve
 
 R0 = np.diag([1.0, -1.0, -1.0])
 
@@ -140,22 +140,19 @@ def quat_to_matrix(q) -> np.ndarray:
     """(..., 4) quaternions ``[w, x, y, z]`` (any norm > 0, normalised here) -> (..., 3, 3) rotations."""
     q = np.asarray(q, dtype=np.float64)
     if q.shape == (4,):  # one quaternion: the same arithmetic on Python floats
-        w, x, y, z = (q / _norm(q)).tolist()
-        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-    w, x, y, z = np.moveaxis(q / _norm(q), -1, 0)
+        return np.array(_quat_rows(*(q / _norm(q)).tolist()))
     m = np.empty(q.shape[:-1] + (3, 3))
-    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    m[..., 0, 1] = 2 * (x * y - z * w)
-    m[..., 0, 2] = 2 * (x * z + y * w)
-    m[..., 1, 0] = 2 * (x * y + z * w)
-    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    m[..., 1, 2] = 2 * (y * z - x * w)
-    m[..., 2, 0] = 2 * (x * z - y * w)
-    m[..., 2, 1] = 2 * (y * z + x * w)
-    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    for i, row in enumerate(_quat_rows(*np.moveaxis(q / _norm(q), -1, 0))):
+        for j, v in enumerate(row):
+            m[..., i, j] = v
     return m
+
+
+def _quat_rows(w, x, y, z):
+    """The rotation matrix of unit quaternion components (floats or arrays), as rows of entries."""
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+            (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+            (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
 
 
 def euler_to_quat(euler_deg) -> np.ndarray:
@@ -252,20 +249,15 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
     def cost_of(R, T):
         Xc = X @ R.T + T
         z = Xc[:, 2]
-        if z.min() > 1e-6:
-            iz = 1.0 / z
-            du = f * Xc[:, 0] * iz + cx - ux
-            dv = f * Xc[:, 1] * iz + cy - vy
-            r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
-            if not np.isfinite(r2).all():
-                r2[~np.isfinite(r2)] = 1e12
-        else:
-            front = z > 1e-6
-            iz = 1.0 / np.where(front, z, 1.0)
-            du = f * Xc[:, 0] * iz + cx - ux
-            dv = f * Xc[:, 1] * iz + cy - vy
-            r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
-            r2[~(front & np.isfinite(r2))] = 1e12  # behind the camera or not finite
+        front = z > 1e-6
+        all_front = front.all()  # the usual case: no masking of the depths
+        iz = 1.0 / (z if all_front else np.where(front, z, 1.0))
+        du = f * Xc[:, 0] * iz + cx - ux
+        dv = f * Xc[:, 1] * iz + cy - vy
+        r2 = (du * du + dv * dv) / _unit_sq(f, T[2], unit_mm)
+        bad = ~np.isfinite(r2) if all_front else ~(front & np.isfinite(r2))  # behind the camera or not finite
+        if bad.any():
+            r2[bad] = 1e12
         c = float(w @ (np.where(r2 < T_rho, r2, two_t) if robust else r2))
         if prior is not None:
             Rp, Tp, wr, wt = prior
@@ -328,11 +320,11 @@ def refine_pose(R, T, X, uv, camera, *, weights=None, T_rho=DEFAULT_T, unit_mm=D
         for _try in range(6):
             A = H.copy()
             A[_DIAG6] += lam * dH
-            _, _, sol, info = _dgesv(A, g)
-            if info != 0:  # singular
+            try:
+                d = -lu_solve(A, g)
+            except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            d = -sol
             Rn = rodrigues(d[:3]) @ R
             Tn = T + d[3:]
             # a step below STEP_TOL is the end either way: accepted if it helps, and no damped retries if not
@@ -358,5 +350,5 @@ _DIAG6 = np.diag_indices(6)
 
 
 def _unit_sq(focal_px, depth_mm, unit_mm):
-    u = max(focal_px * unit_mm / max(float(depth_mm), 1e-6), MIN_UNIT_PX)  # unit_px of one depth
+    u = unit_px(focal_px, float(depth_mm), unit_mm)
     return u * u

@@ -28,7 +28,10 @@ def rho(r2: np.ndarray, T: float = DEFAULT_T) -> np.ndarray:
 
 
 def unit_px(focal_px: float, depth_mm, unit_mm: float = DEFAULT_UNIT_MM, min_px: float = MIN_UNIT_PX):
-    """Pixel length of ``unit_mm`` mm on the face at ``depth_mm`` (scalar or array, > 0), at least ``min_px``."""
+    """Pixel length of ``unit_mm`` mm on the face at ``depth_mm`` (scalar or array, > 0), at least ``min_px``; a
+    Python float for a scalar depth (the per-frame solvers call it for one depth)."""
+    if np.ndim(depth_mm) == 0:
+        return max(focal_px * unit_mm / max(float(depth_mm), 1e-6), min_px)
     return np.maximum(focal_px * unit_mm / np.maximum(np.asarray(depth_mm, dtype=np.float64), 1e-6), min_px)
 
 

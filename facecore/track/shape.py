@@ -83,7 +83,7 @@ def _solve_normal(H, g, sigma, beta, lower=None, upper=None, prior_mean=None):
     H.flat[::K + 1] += P
     if prior_mean is not None:
         g = g + P * prior_mean
-    a = _lu_solve(H, g)
+    a = lu_solve(H, g)
     if lower is None and upper is None:
         return a
     lo = -np.inf if lower is None else lower
@@ -96,13 +96,14 @@ def _solve_normal(H, g, sigma, beta, lower=None, upper=None, prior_mean=None):
     if free.any():
         Hf = H[free]
         g2 = g[free] - Hf[:, clipped] @ a[clipped]
-        a[free] = _lu_solve(Hf[:, free], g2)
+        a[free] = lu_solve(Hf[:, free], g2)
         a = np.clip(a, lo, hi)
     return a
 
 
-def _lu_solve(H, g):
-    """``numpy.linalg.solve(H, g)`` (LAPACK gesv) without its per-call wrapping."""
+def lu_solve(H, g):
+    """``numpy.linalg.solve(H, g)`` (LAPACK gesv) without its per-call wrapping; ``numpy.linalg.LinAlgError`` when
+    ``H`` is singular."""
     _, _, x, info = _dgesv(H, g)
     if info > 0:
         raise np.linalg.LinAlgError("Singular matrix")
