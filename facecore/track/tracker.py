@@ -529,8 +529,6 @@ class Tracker:
         except (ValueError, np.linalg.LinAlgError):
             self._reset_tracking()
             return self._lost(index, time, timings)
-        # 5a. the reported head pose: rigid, from the stable landmarks (step 8 of the module docstring)
-        pose_report = self._rigid_pose(sem, sel, res) if self._offsets_known() else None
         # 5b. each eye's opening from its own lid landmarks (facecore.track.lids): reported, not fed back
         a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera,
                                    self.lids.relocate(self.predictor, gray, lm), inside)
@@ -555,6 +553,10 @@ class Tracker:
         self.R_prev, self.T_prev = self.R, self.T
         self.R, self.T, self.a_exp = res.R, res.T, res.a_exp
         V = self._shape()
+        # 5a. the reported head pose: rigid, from the stable landmarks (step 8 of the module docstring)
+        t = _time.perf_counter()
+        pose_report = self._rigid_pose(sem, sel, res, V) if self._rigid_pose_ready() else None
+        timings["fit"] += _time.perf_counter() - t
         # identity refinement over the first good frames
         if not self.identity_fixed and status == "ok":
             # interest points carry no identity information (their 3D points were back-projected onto the
@@ -578,15 +580,14 @@ class Tracker:
         self._new_interest(gray, V, index, conf if status == "ok" else 0.0, timings)
         return self._result(index, time, status, conf, V, counts, debug, a_report, pose_report)
 
-    def _offsets_known(self) -> bool:
+    def _rigid_pose_ready(self) -> bool:
         return self.cfg.landmark_offsets and self.lm_acc.n_frames >= RIGID_POSE_FRAMES
 
-    def _rigid_pose(self, sem: Correspondences, rows: np.ndarray, res):
+    def _rigid_pose(self, sem: Correspondences, rows: np.ndarray, res, V: np.ndarray):
         """``(R, T)`` (camera frame, mm): the fitted pose refined on the located landmarks ``sem`` (dlib numbers
         ``rows``) alone, at the fitted shape moved by the performer's landmark offsets, each landmark weighted by how
         little the expression moves it (``fit.rigid_weight``; half weight at one residual unit, ``unit_mm``), the
-        fit's inliers only; None with fewer than six weighted landmarks."""
-        V = self.model.shape(neutral=self.neutral, a_exp=res.a_exp)
+        fit's inliers only; ``V`` (V, 3) mm the fitted shape; None with fewer than six weighted landmarks."""
         pts = sem.points.with_offset(self.lm_offset[rows])
         w = sem.weight * res.active[:len(sem)] * rigid_weight(basis_at(self.model, "exp_basis", sem.points),
                                                               self.model.exp_sigma, self.cfg.fit.unit_mm)
