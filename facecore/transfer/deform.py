@@ -297,17 +297,13 @@ class FoldRepair:
         """``D`` (n,3) one key's displacement at value 1.0 (model frame, mm) -> ``(the repaired displacement (``D``
         itself when nothing folds beyond the source; otherwise a new array), the triangles still turned over
         beyond the source's at any of ``ends`` when the sweeps ran out)``."""
-        side = self._side(D, ends)
-        bad = np.zeros(len(self.tris), bool)
-        for c, ok in zip(side, allowed):
-            bad |= (c <= 0) & (self.area2 > 0) & ~ok
+        bad = self._beyond(D, ends, allowed)
         if not bad.any():
             return D, 0
         D = D.copy()
         work = self._around(np.unique(self.tris[bad]))
         for _ in range(UNFOLD_STEPS):
-            side = self._side(D, ends, work)
-            if not any(((c <= 0) & (self.area2[work] > 0) & ~ok[work]).any() for c, ok in zip(side, allowed)):
+            if not self._beyond(D, ends, allowed, work).any():
                 return D, 0  # nothing turned over beyond the source (the margin is what the steps aim at)
             t = self.tris[work]
             verts, corner = np.unique(t, return_inverse=True)
@@ -335,10 +331,17 @@ class FoldRepair:
                 D[verts] += UNFOLD_RELAX * dx / (v * np.maximum(cnt, 1.0))[:, None]
                 moved |= cnt > 0
             work = np.union1d(work, self._around(verts[moved]))
-        left = np.zeros(len(self.tris), bool)
-        for c, ok in zip(self._side(D, ends), allowed):
-            left |= (c <= 0) & (self.area2 > 0) & ~ok
-        return D, int(left.sum())
+        return D, int(self._beyond(D, ends, allowed).sum())
+
+    def _beyond(self, D: np.ndarray, ends, allowed, tri_idx=None) -> np.ndarray:
+        """(T',) bool: the triangles ``tri_idx`` (default all) that ``D`` turns over at any key value of ``ends``
+        where the source does not (``allowed``: per value, (T,) the source's own folds)."""
+        sel = slice(None) if tri_idx is None else tri_idx
+        live = self.area2[sel] > 0
+        out = np.zeros(len(live), bool)
+        for c, ok in zip(self._side(D, ends, tri_idx), allowed):
+            out |= (c <= 0) & live & ~ok[sel]
+        return out
 
     def _side(self, D: np.ndarray, ends, tri_idx=None) -> np.ndarray:
         """(len(ends), T') deformed normal of the triangles ``tri_idx`` (default all) at each key value of ``ends``
