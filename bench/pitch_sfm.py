@@ -44,6 +44,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
+from facecore.transfer.geometry import umeyama as similarity  # s, Q, t with s Q A + t ~ B
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import fidelity  # noqa: E402
@@ -226,16 +228,6 @@ def real_clip(name, rows, sigma_mm, step, check=False):
     if check:
         out["check"] = gauge_checks(uv68, usable, R0, T0, tr.identity, tr.focal_px, cx, cy, rows, sigma_mm, res)
     return out
-
-
-def similarity(A, B):
-    """Least-squares s, Q, t with ``s Q A + t ~ B`` (A, B (N, 3))."""
-    a, b = A - A.mean(0), B - B.mean(0)
-    U, sv, Vt = np.linalg.svd(b.T @ a)
-    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
-    Q = U @ D @ Vt
-    s = float(np.trace(np.diag(sv) @ D) / np.sum(a * a))
-    return s, Q, B.mean(0) - s * Q @ A.mean(0)
 
 
 def gauge_checks(uv68, usable, R0, T0, identity, focal, cx, cy, rows, sigma_mm, res):
