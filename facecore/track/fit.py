@@ -83,6 +83,8 @@ class FitResult:
     r2: np.ndarray  # (N,) squared normalised residuals at the final estimate
     iterations: int
     confidence: float
+    exp_pts: np.ndarray | None = None  # (N, 3, K_exp) mm per unit: the expression basis at the correspondences
+
 
     def kept_counts(self, kind: np.ndarray) -> dict:
         return {name: int((self.active & (kind == k)).sum()) for k, name in enumerate(KIND_NAMES)}
@@ -185,4 +187,4 @@ def fit_frame(model: DeformableModel, corr: Correspondences, camera, R, T, a_exp
     else:
         a_exp = coeff
     active = ~rejected & (r2 < cfg.T_rho)
-    return FitResult(R, T, a_id, a_exp, active, r2, it, confidence(r2, cfg.T_rho))
+    return FitResult(R, T, a_id, a_exp, active, r2, it, confidence(r2, cfg.T_rho), exp_pts)

@@ -58,7 +58,7 @@ from .priors import observable_exp_sigma
 from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, is_flip
 from .deformable import DeformableModel, SurfacePoints
-from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, basis_at, fit_frame, rigid_weight
+from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame, rigid_weight
 from .identity import IdentityAccumulator
 from .interest import face_corners, match_lk
 from .keyframes import Keyframe, KeyframeStore
@@ -587,10 +587,11 @@ class Tracker:
         """``(R, T)`` (camera frame, mm): the fitted pose refined on the located landmarks ``sem`` (dlib numbers
         ``rows``) alone, at the fitted shape moved by the performer's landmark offsets, each landmark weighted by how
         little the expression moves it (``fit.rigid_weight``; half weight at one residual unit, ``unit_mm``), the
-        fit's inliers only; ``V`` (V, 3) mm the fitted shape; None with fewer than six weighted landmarks."""
+        fit's inliers only; ``V`` (V, 3) mm the fitted shape; None with fewer than six weighted landmarks. ``sem``
+        are the first rows of the fit's correspondences, whose expression basis ``res.exp_pts`` holds."""
         pts = sem.points.with_offset(self.lm_offset[rows])
-        w = sem.weight * res.active[:len(sem)] * rigid_weight(basis_at(self.model, "exp_basis", sem.points),
-                                                              self.model.exp_sigma, self.cfg.fit.unit_mm)
+        w = sem.weight * res.active[:len(sem)] * rigid_weight(res.exp_pts[:len(sem)], self.model.exp_sigma,
+                                                              self.cfg.fit.unit_mm)
         if np.count_nonzero(w) < 6:
             return None
         R, _, _, _ = refine_pose(res.R, res.T, pts.eval(V), sem.uv, self.camera, weights=w,
