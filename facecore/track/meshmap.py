@@ -10,6 +10,8 @@ speed the map may be rendered at a ``scale`` < 1 of the image (pixel (x, y) of t
 
 from __future__ import annotations
 
+import collections
+import itertools
 from dataclasses import dataclass
 
 import cv2
@@ -53,12 +55,20 @@ def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.
     Xc = np.asarray(V, float) @ np.asarray(R, float).T + T
     z = Xc[:, 2]
     zs = np.maximum(z, 1e-6)
-    uv = np.stack([camera.focal_px * Xc[:, 0] / zs + camera.cx, camera.focal_px * Xc[:, 1] / zs + camera.cy], 1)
+    uv = np.empty((len(Xc), 2))
+    np.multiply(camera.focal_px, Xc[:, 0], out=uv[:, 0])
+    uv[:, 0] /= zs
+    uv[:, 0] += camera.cx
+    np.multiply(camera.focal_px, Xc[:, 1], out=uv[:, 1])
+    uv[:, 1] /= zs
+    uv[:, 1] += camera.cy
     tri = np.asarray(triangles)
-    a, b, c = uv[tri[:, 0]], uv[tri[:, 1]], uv[tri[:, 2]]
+    e = uv[tri]  # (F, 3, 2)
+    e = e[:, 1:] - e[:, :1]  # b - a, c - a
     # image y points down: a triangle counter-clockwise seen from outside has negative signed area in pixels
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    front = (area < 0) & (z[tri] > 1.0).all(axis=1)
+    area = e[:, 0, 0] * e[:, 1, 1] - e[:, 0, 1] * e[:, 1, 0]
+    zt = z[tri]
+    front = (area < 0) & (zt > 1.0).all(axis=1)
     if allowed is not None:
         front &= allowed
     h = max(1, int(round(camera.height * scale)))
@@ -66,7 +76,8 @@ def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.
     idx = np.flatnonzero(front)
     origin = (0, 0)
     if len(idx):
-        order = idx[np.argsort(-z[tri[idx]].mean(axis=1), kind="stable")]  # far to near
+        zi = zt[idx]
+        order = idx[np.argsort(-((zi[:, 0] + zi[:, 1] + zi[:, 2]) / 3.0), kind="stable")]  # far to near
         pts = np.rint(uv[tri[order]] * scale * (1 << _SHIFT)).astype(np.int64)
         if crop:
             lo = np.maximum(np.floor(pts.min(axis=(0, 1)) / (1 << _SHIFT)).astype(np.int64) - margin, 0)
@@ -80,9 +91,10 @@ def render(V: np.ndarray, triangles: np.ndarray, R, T, camera, scale: float = 1.
         lim = (1 << 30)
         pts = np.clip(pts, -lim, lim).astype(np.int32)
         ids = np.zeros((h, w), np.int32)
-        fill = cv2.fillConvexPoly
-        for poly, val in zip(list(pts), (order + 1).tolist()):
-            fill(ids, poly, val, cv2.LINE_8, _SHIFT)
+        n = len(order)
+        # one fill per triangle, far to near (map: the calls without a Python loop body)
+        collections.deque(map(cv2.fillConvexPoly, itertools.repeat(ids, n), pts, (order + 1).tolist(),
+                              itertools.repeat(cv2.LINE_8, n), itertools.repeat(_SHIFT, n)), maxlen=0)
     else:
         ids = np.zeros((1, 1) if crop else (h, w), np.int32)
     return MeshMap(ids, scale, uv, z, front, origin)
