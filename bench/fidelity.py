@@ -22,9 +22,11 @@ Definitions (``/work/shared/reference/real_face_peers.md``):
   |first difference|, at least ``2 * LAG_WINDOW`` frames apart, every tracker valid in the window), the lag L in
   frames (parabolic sub-frame peak, |L| <= ``LAG_MAX``) that maximises the correlation of the first differences
   ``d_ref(t)`` and ``d_fc(t + L)`` over ``t`` in the window ``+-LAG_WINDOW``; positive = facecore later. Head turn:
-  yaw against MediaPipe and against dlib + PnP. Blink: facecore's mean eyeBlink against MediaPipe's mean eyeBlink
-  and against the negated eye aspect ratio of dlib's points. The figure is the peak of the correlation curve
-  averaged over the onsets (the per-onset peaks are listed beside).
+  yaw against MediaPipe and against dlib + PnP. Blink: facecore's mean eyeBlink against MediaPipe's mean eyeBlink;
+  against the negated eye aspect ratio of dlib's points, facecore's mean lid closure eyeBlink - eyeWide. The aspect
+  ratio measures the lid opening both ways: its steepest drops include lids coming down from a wide-open eye to
+  rest, where a one-sided eyeBlink stays 0 until the lids pass the neutral's, which is a threshold, not a lag.
+  The figure is the peak of the correlation curve averaged over the onsets (the per-onset peaks are listed beside).
 """
 
 from __future__ import annotations
@@ -477,9 +479,12 @@ def evaluate(name: str, track, clip, pe: dict) -> ClipResult:
 
     # ---- onset lag
     blink_fc = np.full(len(fr), np.nan)
+    lid_fc = np.full(len(fr), np.nan)
     if "eyeBlinkLeft" in names:
         blink_fc = 0.5 * (W_full[:, names.index("eyeBlinkLeft")] + W_full[:, names.index("eyeBlinkRight")])
         blink_fc[~(fc_ok & (conf_full > 0))] = np.nan
+        lid_fc = blink_fc - 0.5 * (W_full[:, names.index("eyeWideLeft")] + W_full[:, names.index("eyeWideRight")]) \
+            if "eyeWideLeft" in names else blink_fc
     blink_mp = 0.5 * (B[:, mp_names.index("eyeBlinkLeft")] + B[:, mp_names.index("eyeBlinkRight")])
     blink_mp[~mp_ok] = np.nan
     ear = -eye_aspect_ratio(p68)
@@ -488,7 +493,7 @@ def evaluate(name: str, track, clip, pe: dict) -> ClipResult:
             ("head turn (yaw) vs MediaPipe", e_mp[:, 1], e_fc[:, 1], 0, "mp"),
             ("head turn (yaw) vs dlib+PnP", e_dl[:, 1], e_fc[:, 1], 0, "dl"),
             ("blink onset vs MediaPipe", blink_mp, blink_fc, 1, "mp"),
-            ("blink onset vs dlib EAR", ear, blink_fc, 1, "dl")):
+            ("lid closure onset vs dlib EAR", ear, lid_fc, 1, "dl")):
         v, lags = onset_lags(ref, sig, sign=sign)
         key = ("lag_yaw_" if "yaw" in label else "lag_blink_") + pname
         lag_rows.append(Row(name, key, f"lag: {label} (frames)", v, "<= 1",
