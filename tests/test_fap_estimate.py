@@ -1,6 +1,8 @@
 """Track -> FAPs on a synthetic model/FDT with known FAP content: neutral calibration, FAPU scaling,
 head-rotation FAPs relative to the neutral pose, untrusted frames."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -195,6 +197,39 @@ def test_rest_neutral_is_closest_to_the_resting_face_as_the_faps_read_it(tables)
     usable = track.usable(0.35)
     by_mm = neutral._rest_frames(track, usable, mm)  # the displacement metric picks the still frames
     assert still[by_mm].all() and abs(e[by_mm, small].mean() - (rest + off)) < 0.01
+
+
+def test_neutral_lids_are_open_whatever_the_frames_show(tables):
+    """Ground truth: every unit rests at 0.1, among them an eye-closing unit (named eyeBlinkLeft) and an eye-opening
+    one (eyeWideRight); the closing unit blinks in a few frames. Every neutral method keeps the resting face but
+    for the closing unit, which is 0 (the model's open lids): the resting lid closure is an expression."""
+    fdt, model = tables
+    names = list(model.exp_names)
+    blink, wide = 0, 1
+    names[blink], names[wide] = "eyeBlinkLeft", "eyeWideRight"
+    m = dataclasses.replace(model, exp_names=tuple(names))
+    F, K, rest = 120, len(names), 0.1
+    e = np.full((F, K), rest)
+    e[60:66, blink] = 0.9
+    status = np.zeros(F, np.int8)
+    status[0] = STATUS_CODES["reinit"]
+    track = make_track(m, e, np.zeros((F, 3)), status=status)
+    track.meta = {"settings": {"config": {"id_frames": 1, "offset_frames": 0, "landmark_offsets": False}}}
+    truth = np.full(K, rest)
+    truth[blink] = 0.0
+    for method in ("rest", "first", "auto", (10, 40)):
+        n = neutral.measure_neutral(track, m, fdt, method)
+        np.testing.assert_allclose(n.expression, truth, atol=1e-9, err_msg=str(method))
+        np.testing.assert_allclose(n.shape, m.shape(None, truth), atol=1e-9)
+    # a resting frame's FAPs are its lid closure's: those of the same frame in a clip that rests with open lids
+    clip, _ = est.estimate(track, m, fdt, est.EstimateOptions(smooth=None))
+    e_open = e.copy()
+    e_open[:, blink] = 0.0
+    e_open[30, blink] = rest
+    clip_open, _ = est.estimate(make_track(m, e_open, np.zeros((F, 3)), status=status), m, fdt,
+                                est.EstimateOptions(neutral="first", smooth=None))
+    assert np.abs(clip.values[30]).max() > 1.0
+    np.testing.assert_allclose(clip.values[30], clip_open.values[30], atol=1e-6)
 
 
 def test_rest_neutral_on_a_clip_too_short_to_settle(tables):

@@ -220,9 +220,6 @@ _POSE = ("head pitch bias against MediaPipe (issue 12 item 2): from dlib's point
          "placed higher cannot be told apart, so the mean head's nose proportions set the absolute pitch, and dlib's "
          "points sit elsewhere on a real face than MediaPipe's; dlib+PnP on MediaPipe's own canonical face is "
          "biased the same way on cap12 and cap13 (bench/pitch_subsets.py)")
-_BLINK = ("cap12's blinks come out smaller than MediaPipe's: the landmark cascade closes the lids only part way at a "
-          "blink, and with the 'rest' neutral the open lids read 0 where MediaPipe rises while the performer looks "
-          "down (issue 12 item 3)")
 _SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dlib does, the fitted mouth about half as "
           "much: the model's zero-expression mouth is wider than real ones with its inner lip corners almost at the "
           "outer ones, so the fit spends mouth units (pursing, pucker) on the resting mouth and the smile goes into "
@@ -237,7 +234,6 @@ KNOWN_FAILING = {
     ("cap12", "pose_after"): _AFTER, ("carphone", "pose_after"): _AFTER,
     **{("cap13", m): _SMILE for m in ("r_mouthSmileLeft", "r_mouthSmileRight")},
     **{(c, "median_r"): _MEDR for c in fidelity.CLIPS},
-    ("cap12", "slope_eyeBlinkLeft"): _BLINK, ("cap12", "slope_eyeBlinkRight"): _BLINK,
 }
 
 

@@ -37,7 +37,16 @@ taken from the video:
   terms are computed in the 3-D displacement space of the expression basis ``E`` through its K x K
   Gram matrix.
 
-The neutral expression ``e_n`` is the mean of the chosen frames' expression coefficients, so
+The lids are the exception: the neutral's eye-closing units (``eyeBlink*``, :data:`facecore.track.lids.UNITS`) are 0
+whatever the chosen frames show (every method). The tracker reports them from each eye's lid gap against the model's
+open lids at the performer's identity (``facecore.track.lids``), so they already are closures from an open eye; a
+resting performer's lids hang lower than that, and lower still while they look down. Against a neutral averaged over
+resting frames, every frame whose lids are more open than that average reads as no blink (an ARKit weight cannot go
+below 0), and the blink loses the lid motion of the resting face that it shares with a real blink
+(``bench/bench_fidelity.py``'s amplitude rows). The eye-opening units (``eyeWide*``) keep the frames' value: lids
+more open than the model's are the performer's eye shape, and would otherwise read as a wide eye at rest.
+
+The neutral expression ``e_n`` is the mean of the chosen frames' expression coefficients (lids as above), so
 ``S_id = mean + id_basis . identity + exp_basis . e_n`` (mm, head frame) and every frame's
 displacement is ``dS = S - S_id = exp_basis . (e - e_n)``. The neutral head rotation ``R_n`` is the
 normalised mean of the chosen frames' quaternions (sign-aligned).
@@ -222,6 +231,20 @@ def _auto_window(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
     return np.arange(best, best + W)
 
 
+def open_lids(e_n: np.ndarray, names) -> np.ndarray:
+    """A copy of the expression coefficients ``e_n`` (K,) with the eye-closing units (``eyeBlink*`` of
+    :data:`facecore.track.lids.UNITS`, found by name among ``names``, the model's unit names) at 0: the neutral's lids
+    (see the module docstring)."""
+    from facecore.track.lids import UNITS
+
+    out = np.array(e_n, dtype=np.float64)
+    names = list(names)[:len(out)]
+    for closing, _ in UNITS:
+        if closing in names:
+            out[names.index(closing)] = 0.0
+    return out
+
+
 def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float = 0.35,
                     name: str = "<track>") -> Neutral:
     """Choose the neutral frames of ``track`` and compute S_id (mm, head frame) and the FAPUs on it.
@@ -240,7 +263,7 @@ def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float
             fdt = fdtmod.load()
         gram = fap_gram(model, fdt, K)
     rows, how = choose_neutral_frames(track, method, gram, min_confidence, name)
-    e_n = np.nanmean(np.asarray(track.expression[rows], dtype=np.float64), axis=0)
+    e_n = open_lids(np.nanmean(np.asarray(track.expression[rows], dtype=np.float64), axis=0), model.exp_names)
     q_n = mean_quaternion(track.quaternion[rows])
     ident = np.asarray(track.identity, dtype=np.float64)
     S_id = model.shape(ident[: len(model.id_basis)], e_n[:K])
