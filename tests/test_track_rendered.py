@@ -113,7 +113,10 @@ def test_rendered_clips_blinks_follow_each_eye(runs):
 
 
 @pytest.mark.xfail(strict=False, reason="issue 12 item 3: a rendered closed eye (blink 1) is tracked about half closed: "
-                                        "the landmark cascade closes the lids only part way at a blink")
+                                        "the model's eyeBlink unit carries the lids past contact (the rendered truth's "
+                                        "lid gap turns negative), which no landmark gap can show, so a closed eye reads "
+                                        "at most the unit's contact value; and at a rendered closed eye the landmark "
+                                        "cascade leaves the lid points apart (the lash lines)")
 def test_rendered_clips_closed_eye_reaches_08(runs):
     for seed, e in runs.items():
         for n in ("eyeBlinkLeft", "eyeBlinkRight"):
