@@ -124,6 +124,29 @@ def test_pitch_subsets_pnp_recovers_a_known_pose():
         np.testing.assert_allclose(fidelity.euler(H[None])[0], [-15.0, 10.0, 3.0], atol=1e-4)
 
 
+def test_blink_chain_lid_gap_and_slope_split():
+    """bench/blink_chain.py's lid gap on points with known answers (a rolled eye reads the same; the gap is along the
+    corner line's normal, in corner distances), and its split of a slope between frames."""
+    import blink_chain
+
+    P = np.zeros((1, 68, 2))
+    P[0, 36], P[0, 39] = (100.0, 100.0), (140.0, 100.0)  # corner distance 40 px
+    P[0, 37], P[0, 41] = (112.0, 94.0), (112.0, 106.0)  # 12 px apart
+    P[0, 38], P[0, 40] = (128.0, 95.0), (129.0, 103.0)  # 8 px along the normal (the 1 px along the line drops out)
+    corners, pairs = (36, 39), ((37, 41), (38, 40))
+    np.testing.assert_allclose(blink_chain.lid_gap(P, corners, pairs), [10.0 / 40.0])
+    a = np.radians(25.0)
+    Rm = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    np.testing.assert_allclose(blink_chain.lid_gap((P - 120.0) @ Rm.T + 300.0, corners, pairs), [10.0 / 40.0])
+    # y = 2x: each half carries the slope by its share of x's spread (here half each)
+    x = np.array([0.0, 1.0, 2.0, 3.0, 10.0, 11.0, 12.0, 13.0])
+    part = np.arange(8) >= 4
+    assert blink_chain.split(2.0 * x, x, part) == pytest.approx((0.5, 0.5))
+    # a first half held flat at 0: covariance by hand, 120 of 235 from the second half
+    y = np.where(part, x, 0.0)
+    assert blink_chain.split(y, x, part) == pytest.approx((120.0 / 235.0, 0.5))
+
+
 def test_mouth_chain_measures_width_lift_and_inner_lips():
     """bench/mouth_chain.py's per-frame mouth figures on points with known answers."""
     import mouth_chain

@@ -143,7 +143,9 @@ class FrameResult:
     n_silhouette: int = 0
     n_interest: int = 0
     timings: dict = field(default_factory=dict)  # seconds per stage
-    debug: dict = field(default_factory=dict)  # with config.debug: "mesh_uv", "semantic", "silhouette", "interest"
+    # with config.debug: "mesh_uv", "semantic", "silhouette", "interest" and "lids" (the lid stage's relocated 68
+    # points, NaN rows for an eye it does not use)
+    debug: dict = field(default_factory=dict)
     # faces the detector found in this frame when it ran ((re)initialisation, recovery; 0 = it did not run). With
     # several, the tracker takes the largest; while tracking it follows the face it started on.
     faces_detected: int = 0
@@ -530,8 +532,10 @@ class Tracker:
             self._reset_tracking()
             return self._lost(index, time, timings)
         # 5b. each eye's opening from its own lid landmarks (facecore.track.lids): reported, not fed back
-        a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera,
-                                   self.lids.relocate(self.predictor, gray, lm), inside)
+        lid_uv = self.lids.relocate(self.predictor, gray, lm)
+        a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera, lid_uv, inside)
+        if cfg.debug:
+            debug["lids"] = lid_uv
         timings["fit"] = _time.perf_counter() - t
         # 6. confidence (facecore.track.confidence): the fit's, scaled by the image support, zero on a textureless
         # picture or a flip
