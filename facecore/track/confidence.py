@@ -13,6 +13,7 @@ rate), ``has_texture`` (a blank picture) and ``is_flip`` (a fit that turned the 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .pose import rotation_angle_deg
@@ -57,7 +58,9 @@ def has_texture(gray: np.ndarray, uv: np.ndarray, min_std: float = 4.0) -> bool:
     h, w = gray.shape[:2]
     x0, y0 = np.clip(np.floor(uv.min(0)).astype(int), 0, [w - 1, h - 1])
     x1, y1 = np.clip(np.ceil(uv.max(0)).astype(int) + 1, 1, [w, h])
-    return not (x1 - x0 < 2 or y1 - y0 < 2 or float(gray[y0:y1, x0:x1].std()) < min_std)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return False
+    return float(cv2.meanStdDev(gray[y0:y1, x0:x1])[1][0, 0]) >= min_std
 
 
 def is_flip(R: np.ndarray, R_start: np.ndarray, max_turn_deg: float = 60.0) -> bool:
