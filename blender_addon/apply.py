@@ -87,7 +87,7 @@ def apply_from_settings(context, st):
         meshes += [o for o in rig_meshes(context.scene, st.armature) if o not in meshes]
     meshes = [m for m in meshes if m.data.shape_keys is not None]
     ranges = pipeline.ranges_for(meshes or None)
-    m = pipeline.resolve_mapping(mapping_spec(st), ranges)
+    m = pipeline.resolve_mapping(mapping_spec(st), ranges, pipeline.basis_for(meshes or None))
     head_mode = st.head_target
     targets = pipeline.find_targets(m, head_mode=head_mode, bone=st.bone or None, armature=st.armature,
                                     meshes=meshes or None, head_object=st.head_object)

@@ -16,6 +16,7 @@ import json
 import bpy
 import numpy as np
 
+from facecore.retarget import keybasis
 from facecore.retarget.avatar_spec import MATERIALS, AvatarSpec
 
 RANGES_PROP = "facecore_fap_ranges"  # same name as pipeline.RANGES_PROP
@@ -114,6 +115,7 @@ def build(spec: AvatarSpec, scene=None) -> AvatarResult:
     rig.pose.bones[BONE].rotation_mode = "QUATERNION"
     parts = [_mesh_object(p, coll, rig) for p in spec.parts]
     parts[0][RANGES_PROP] = json.dumps({str(k): list(v) for k, v in spec.fap_ranges.items()})
+    parts[0][keybasis.PROP] = spec.key_basis.to_json()
     parts[0]["facecore_avatar_source"] = spec.source
     if prev_active is not None and prev_active.name in view_layer.objects:
         view_layer.objects.active = prev_active

@@ -6,7 +6,9 @@ a mapping on an input (``facecore.retarget.inputs.InputInfo``) and writes the ne
 
 The FAP ranges a demo avatar's keys were built with are stored on its head mesh (custom property
 ``facecore_fap_ranges``, JSON ``{fap number: [lower, upper]}``) and used when retargeting onto it,
-so key value 1.0 always means "the FAP at the upper bound" of the table that built the key.
+so key value 1.0 always means "the key at the upper bound" of the table that built it. Its key basis
+(``facecore.retarget.keybasis``: custom property ``facecore_key_basis`` on the same mesh; absent = plain MPEG-4
+fields, as on a third-party avatar) tells the ``fap`` mapping how to convert FAP values into its key values.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import bpy
 
+from facecore.retarget import keybasis
 from facecore.retarget import mapping as M
 
 from . import animation
@@ -42,16 +45,34 @@ class Targets:
     notes: list = field(default_factory=list)
 
 
-def stored_ranges(meshes=None) -> dict | None:
-    """FAP ranges stored on a demo avatar's mesh (see the module docstring), or None."""
+def _stored(meshes):
+    """``(object, ranges)``: the first mesh with readable stored FAP ranges (see the module docstring), or
+    ``(None, None)``."""
     for ob in meshes if meshes is not None else bpy.data.objects:
         raw = ob.get(RANGES_PROP) if hasattr(ob, "get") else None
         if raw:
             try:
-                return {int(k): (float(v[0]), float(v[1])) for k, v in json.loads(raw).items()}
+                return ob, {int(k): (float(v[0]), float(v[1])) for k, v in json.loads(raw).items()}
             except (ValueError, TypeError, KeyError, IndexError):
                 continue
-    return None
+    return None, None
+
+
+def stored_ranges(meshes=None) -> dict | None:
+    """FAP ranges stored on a demo avatar's mesh (see the module docstring), or None."""
+    return _stored(meshes)[1]
+
+
+def basis_for(meshes=None) -> keybasis.KeyBasis:
+    """The key basis of the mesh whose ranges :func:`ranges_for` uses (``keybasis.PROP``); plain when it has none
+    or no mesh has stored ranges. Raises ``AvatarError`` for a property that cannot be read."""
+    ob, _ = _stored(meshes)
+    if ob is None:
+        return keybasis.PLAIN
+    try:
+        return keybasis.KeyBasis.from_json(ob.get(keybasis.PROP))
+    except keybasis.KeyBasisError as exc:
+        raise AvatarError(f"object '{ob.name}': {exc}") from None
 
 
 def ranges_for(meshes=None) -> dict | None:
@@ -270,7 +291,7 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
     open_avatar(avatar)
     keyed = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.data.shape_keys is not None]
     ranges = ranges_for(keyed)
-    m = resolve_mapping(mapping, ranges)
+    m = resolve_mapping(mapping, ranges, basis_for(keyed))
     targets = find_targets(m, head_mode=head_mode, bone=bone)
     if save_mapping:
         used = m.with_head(target=targets.head_mode, bone=targets.bone or m.head.bone)
@@ -294,12 +315,13 @@ def retarget_file(input_path, avatar, out, mapping: str = "fap", export_path=Non
             "notes": info.notes + targets.notes, "seconds": round(time.perf_counter() - t0, 3)}
 
 
-def resolve_mapping(spec: str, ranges):
-    """``fap`` / ``arkit`` / JSON path -> Mapping; a clear error when ``fap`` has no ranges."""
+def resolve_mapping(spec: str, ranges, basis=None):
+    """``fap`` / ``arkit`` / JSON path -> Mapping (``basis``: the avatar's key basis, :func:`basis_for`); a clear
+    error when ``fap`` has no ranges."""
     if spec == "fap" and ranges is None:
         raise M.MappingError("the 'fap' mapping needs FAP ranges: this avatar was not built by facecore and the "
                              "FDT tables (facecore.fdt) are not available")
-    return M.resolve(spec, ranges)
+    return M.resolve(spec, ranges, basis)
 
 
 def build_avatar_file(out, synthetic: bool | None = None) -> dict:

@@ -19,6 +19,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from facecore.retarget import keybasis
+
 from .console import quiet_stderr, quiet_stdout
 
 RANGES_PROP = "facecore_fap_ranges"  # same name as avatar.RANGES_PROP / pipeline.RANGES_PROP
@@ -149,7 +151,8 @@ def find_landmarks(scene, ob, V, T, work_dir=None):
 
 def write_keys(ob, keyset, ranges: bool = True) -> int:
     """The key set's shape keys on ``ob`` (object space; existing keys of the same names are replaced) and, with
-    ``ranges``, its FAP ranges as ``facecore_fap_ranges``. Returns the number of keys written."""
+    ``ranges``, its FAP ranges as ``facecore_fap_ranges`` and its key basis as ``facecore_key_basis``. Returns the
+    number of keys written."""
     if ob.data.shape_keys is None:
         ob.shape_key_add(name="Basis", from_mix=False)
     kbs = ob.data.shape_keys.key_blocks
@@ -169,6 +172,8 @@ def write_keys(ob, keyset, ranges: bool = True) -> int:
         kb.value = 0.0
     if ranges:
         ob[RANGES_PROP] = json.dumps({str(k): list(v) for k, v in keyset.fap_ranges.items()})
+        if keyset.basis is not None:
+            ob[keybasis.PROP] = keyset.basis.to_json()
     ob.data.update()
     return len(keyset.names)
 

@@ -7,8 +7,10 @@ into an eyeball, the lower teeth and tongue following the jaw point 2.1, eyeball
 or tongue vertex in front of the lips or below the chin skin. Checked on
 
 * all keys at 0: the rest mesh, exactly (neutral = rest), on the head and every helper;
-* every FAP key at both ends of the range it was built for (``facecore_fap_ranges`` on the head);
-* the key values the FAP mapping gives for a real clip (carphone, tracked with the defaults, ``facecore fap``).
+* every FAP key at both ends of the range it was built for (``facecore_fap_ranges`` on the head), in the key basis
+  the head declares (``facecore_key_basis``: ``jaw_relative``, the lower lip carried by open_jaw);
+* the key values the FAP mapping gives for a real clip (carphone, tracked with the defaults, ``facecore fap``), and
+  that those mixes are the face the FDT gives for the clip's FAPs (``sum_i f_i field_i``), as with plain keys.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import pytest
 from facecore import fdt as ffdt
 from facecore import model as fm
 from facecore.retarget import avatar_spec as S
+from facecore.retarget import keybasis as KB
 
 
 @pytest.fixture(scope="module")
@@ -65,12 +68,17 @@ def _ranges(res):
     return {int(k): tuple(v) for k, v in json.loads(res.mesh["facecore_fap_ranges"]).items()}
 
 
+def _basis(res):
+    return KB.KeyBasis.from_json(res.mesh.get(KB.PROP))
+
+
 def _clip_keys(res, clip) -> dict:
-    """{key name: (F,) value} the default FAP mapping gives the avatar's keys for ``clip`` (NaN -> 0)."""
+    """{key name: (F,) value} the default FAP mapping gives the avatar's keys for ``clip`` (NaN -> 0), in the
+    avatar's key basis."""
     from facecore.retarget import mapping
 
     ranges = _ranges(res)
-    ev = mapping.preset("fap", ranges).evaluate(clip, ranges)
+    ev = mapping.preset("fap", ranges, _basis(res)).evaluate(clip, ranges)
     return {ch[4:]: np.nan_to_num(v) for ch, v in ev.channels.items() if ch.startswith("key:")}
 
 
@@ -88,22 +96,26 @@ def test_every_fap_key_at_its_range_ends_keeps_the_face_whole(bpy_clean, avatar,
     ranges = _ranges(avatar)
     kb = avatar.mesh.data.shape_keys.key_blocks
     assert set(ranges) == set(int(k) for k in f.fap_ids)
+    ids = [int(k) for k in f.fap_ids]
+    basis = _basis(avatar)
+    assert basis == KB.jaw_relative(ids)
+    fields = basis.key_fields(ids, f.basis)
     bad, checked = [], 0
     for k, (lo, hi) in sorted(ranges.items()):
         name = ffdt.fap_name(k)
-        # the keys are the FDT fields: value 1 = the field at the upper bound, slider_min = lower / upper
+        # the keys are the basis' fields: value 1 = the field at the upper bound, slider_min = lower / upper
         assert kb[name].slider_max == 1.0 and kb[name].slider_min == pytest.approx(min(0.0, lo / hi), abs=1e-6)
         for value, fap in ((1.0, hi), (lo / hi, lo)):
-            if fap == 0 or (fap < 0 and k in S.JAW_TRAVEL_FAPS):
+            if fap == 0:
                 continue
             head, helpers = _evaluate(bpy_clean, avatar, {name: value})
-            want = model.mean + fap * f.basis[f.index(k)].astype(np.float64)
+            want = model.mean + fap * fields[ids.index(k)]
             assert np.abs(head - want).max() < 1e-3 + 1e-6 * abs(fap), name
             fails = check.failures(check.measure(head, helpers))
             checked += 1
             if fails:
                 bad.append((k, fap, fails))
-    assert checked >= 90 and not bad, bad
+    assert checked >= 96 and not bad, bad
     # the ranges are not shrunk to nothing: every key moves its feature point by at least 2 mm at one end
     # (eyelids: the upper lid closes to 95 % of the lid opening IRISD0)
     for k, (lo, hi) in ranges.items():
@@ -113,19 +125,53 @@ def test_every_fap_key_at_its_range_ends_keeps_the_face_whole(bpy_clean, avatar,
         assert ranges[k][1] >= 0.95 * 1024
 
 
-@pytest.mark.xfail(strict=True, reason="the lower-lip FAPs keep the FDT's downward range (they carry the jaw travel "
-                   "on their own: open_jaw holds the lips by MPEG-4's definition); alone at -1860 MNS (26.3 mm) the "
-                   "lower lip folds over its held outer edge: the inner lip 2.3 sits 11.4 mm above the outer lip 8.2 "
-                   "and 27.5 mm above the chin boss 2.10, which the field holds, so no field can take it that far "
-                   "without turning the lip over (it already folds at -930)")
-def test_lower_lip_keys_alone_at_the_jaw_travel(bpy_clean, avatar, check):
+def test_lower_lip_keys_alone_at_the_jaw_travel(bpy_clean, avatar, check, model):
+    """The jaw-relative keys: open_jaw alone at its upper end opens the mouth (the lower lip, inner and outer, goes
+    down with the chin point 2.1, the upper lip stays) and is whole; each lower-lip key alone at its downward end is
+    whole and moves its own feature point down; an outer lower-lip key takes its inner lip point along."""
     ranges = _ranges(avatar)
+    lo3, hi3 = ranges[3]
+    head, helpers = _evaluate(bpy_clean, avatar, {"open_jaw": 1.0})
+    assert not check.failures(check.measure(head, helpers))
+    d = {p: (model.fp(p, head) - model.fp(p))[1] for p in ("2.1", "2.2", "2.3", "8.2", "2.8", "8.7")}
+    drop = hi3 * ffdt.load().fapu_mm()[ffdt.load().index(3)]
+    assert d["2.1"] == pytest.approx(-drop, abs=0.05) and drop >= 10.0, d
+    for p in ("2.3", "8.2", "2.8", "8.7"):
+        assert d[p] == pytest.approx(-drop, abs=0.05), (p, d)
+    assert abs(d["2.2"]) < 0.05, d
+    fps = {5: "2.3", 10: "2.8", 11: "2.9", 52: "8.2", 57: "8.7", 58: "8.8"}
+    inner_of = dict(zip(KB.LOWER_LIP_OUTER, KB.LOWER_LIP_INNER))
     bad = []
-    for k in S.JAW_TRAVEL_FAPS:
+    for k in KB.LOWER_LIP:
         lo, hi = ranges[k]
+        assert lo < 0, (k, lo)
         head, helpers = _evaluate(bpy_clean, avatar, {ffdt.fap_name(k): lo / hi})
-        bad += check.failures(check.measure(head, helpers))
+        bad += [(k, x) for x in check.failures(check.measure(head, helpers))]
+        own = (model.fp(fps[k], head) - model.fp(fps[k]))[1]
+        assert own < -3.0, (k, own)
+        if k in inner_of:
+            assert (model.fp(fps[inner_of[k]], head) - model.fp(fps[inner_of[k]]))[1] == pytest.approx(own, abs=0.05)
     assert not bad, bad
+
+
+def test_retarget_reads_the_key_basis_the_avatar_declares(bpy_clean, avatar):
+    """The demo head declares ``jaw_relative``; the same head without the property (a third-party avatar with
+    MPEG-4 FAP-named keys) is plain, its ``fap`` mapping keys = FAP / upper bound; an unreadable property is a
+    one-line error naming the object."""
+    from facecore_blender import pipeline
+
+    assert pipeline.basis_for([avatar.mesh]).name == "jaw_relative"
+    m = pipeline.resolve_mapping("fap", _ranges(avatar), pipeline.basis_for([avatar.mesh]))
+    srcs = {c.key_name: c.sources for c in m.channels}
+    assert [s for s, _ in srcs["raise_b_midlip_o"]] == ["fap_units.open_jaw", "fap_units.raise_b_midlip_o"]
+    assert srcs["open_jaw"] == (("fap.open_jaw", 1.0),)
+    del avatar.mesh[KB.PROP]
+    assert pipeline.basis_for([avatar.mesh]) is KB.PLAIN
+    m = pipeline.resolve_mapping("fap", _ranges(avatar), pipeline.basis_for([avatar.mesh]))
+    assert all(len(c.sources) == 1 and c.sources[0][0].startswith("fap.") for c in m.channels)
+    avatar.mesh[KB.PROP] = "{not json"
+    with pytest.raises(pipeline.AvatarError, match="facecore_head.*facecore_key_basis"):
+        pipeline.basis_for([avatar.mesh])
 
 
 @pytest.fixture(scope="module")
@@ -142,6 +188,43 @@ def carphone_clip(tmp_path_factory, samples):
     clip, report = estimate.estimate(Track.load(out))
     clip.neutral_frames = report.neutral.frames  # rows of the frames the neutral was measured from (test only)
     return clip
+
+
+@pytest.mark.slow
+def test_real_clip_mixes_are_the_fdt_face(bpy_clean, avatar, model, carphone_clip):
+    """The avatar's keys in its jaw-relative basis, at the mapping's key values for carphone, give on every frame the
+    face the FDT gives for the clip's FAP values: mean + sum_i f_i field_i, with f_i clipped to the FDT range where
+    the solve's rounding left it and the keys' upper bounds (the mapping clamps), to within 1e-4 mm (Blender's
+    float32 metres) over the head and the helpers."""
+    f = ffdt.load()
+    ids = [int(k) for k in f.fap_ids]
+    ranges = _ranges(avatar)
+    keys = _clip_keys(avatar, carphone_clip)
+    vals = np.nan_to_num(np.stack([carphone_clip.fap(k) for k in ids], 1))
+    basis = _basis(avatar)
+    u = basis.key_amounts(ids, vals)
+    lo = np.array([ranges[k][0] for k in ids])
+    hi = np.array([ranges[k][1] for k in ids])
+    inside = ((u >= lo - 1e-6) & (u <= hi + 1e-6)).all(0)
+    lip = [ids.index(k) for k in (3,) + KB.LOWER_LIP]
+    assert inside[lip].all(), {ids[p]: (u[:, p].min(), u[:, p].max(), ranges[ids[p]]) for p in lip if not inside[p]}
+    # keys the clip drives beyond their range are clamped by the mapping as with plain keys: that is the FAP value the
+    # avatar can show (the same for both bases, those keys are not converted)
+    shown = vals.copy()
+    for p in np.flatnonzero(~inside):
+        assert ids[p] not in basis.moved(), ids[p]
+        shown[:, p] = np.clip(vals[:, p], lo[p], hi[p])
+    hb = {h: np.asarray(f.helper_basis[h], np.float64) for h in f.helper_basis}
+    worst = 0.0
+    for fr in range(0, carphone_clip.n_frames, 3):
+        head, helpers = _evaluate(bpy_clean, avatar, {n: float(v[fr]) for n, v in keys.items()})
+        want = model.mean + np.tensordot(shown[fr], f.basis.astype(np.float64), axes=1)
+        worst = max(worst, float(np.abs(head - want).max()))
+        for h, (v0, _) in model.helpers.items():
+            if h in helpers and h in hb:
+                worst = max(worst, float(np.abs(helpers[h] - (v0 + np.tensordot(shown[fr], hb[h], axes=1))).max()))
+    print(f"\ncarphone mixes, jaw-relative keys vs the FDT face: largest difference {worst:.2e} mm")
+    assert worst < 1e-4, worst
 
 
 @pytest.mark.slow

@@ -66,22 +66,27 @@ def test_demo_with_ground_truth_stand_in(bpy_clean, tmp_path):
     truth = json.loads(DEFAULT_CLIP.with_suffix(".json").read_text())
     H = rot.euler_to_head_rotation(*np.radians(np.asarray(truth["rotation_deg"])[:48]).T)
     _check_blend(bpy_clean, out, _from_neutral(out, H), (0, 10, 24, 47))
-    # FAP keys = the FAP clip / the avatar's stored upper bounds
+    # FAP keys = the FAP clip in the avatar's key basis (T^-1 f) / the avatar's stored upper bounds
     clip = fapfile.read(out / "clip.fap")
     head = bpy_clean.data.objects["facecore_head"]
     ranges = {int(k): v for k, v in json.loads(head["facecore_fap_ranges"]).items()}
     kb = head.data.shape_keys.key_blocks
     from facecore.fap import table
+    from facecore.retarget import keybasis
 
+    basis = keybasis.KeyBasis.from_json(head.get(keybasis.PROP))
+    assert basis.name == "jaw_relative"
+    ids = sorted(ranges)
     checked = 0
     for f in (20, 30):
         bpy_clean.context.scene.frame_set(f + 1)
+        u = dict(zip(ids, basis.key_amounts(ids, np.nan_to_num(clip.values[f, np.array(ids) - 1]))))
         for k, (lo, hi) in ranges.items():
             name = table.info(k).name
             if name in kb and clip.mask[f, k - 1]:
-                want = np.clip(clip.values[f, k - 1] / hi, min(0.0, lo / hi), 1.0)
-                # the .fap file holds whole FAP units: 0.5 unit of rounding is 0.5 / hi of a key
-                assert kb[name].value == pytest.approx(want, abs=2e-3 + 0.5 / hi), (f, name)
+                want = np.clip(u[k] / hi, min(0.0, lo / hi), 1.0)
+                # the .fap file holds whole FAP units: 0.5 unit of rounding of each of the (up to two) FAPs of a key
+                assert kb[name].value == pytest.approx(want, abs=2e-3 + 1.0 / hi), (f, name)
                 checked += 1
     assert checked > 40
     assert kb["open_jaw"].value > 0.05  # frame 30: the performer's jaw is open (jawOpen ~0.63)

@@ -269,3 +269,74 @@ def test_track_input_gives_the_avatar_the_arkit_weights_facecore_fap_writes(samp
     raw = inputs.clip_from_track_basic(info.track)
     j = raw.arkit_names.index("jawOpen")
     assert np.nanmax(np.abs(raw.arkit[:, j] - want[:, doc["names"].index("jawOpen")])) > 0.05
+
+
+# -- key bases (facecore.retarget.keybasis) ----------------------------------------------------------------------
+
+def test_jaw_relative_keys_give_every_mix_of_the_fdt_fields():
+    """The jaw-relative basis on the real FDT: open_jaw's key carries the six lower-lip fields (the lip point moves
+    with 2.1), each outer lower-lip key its inner point; keys at T^-1 f sum to sum_i f_i field_i exactly for random
+    FAP vectors; the plain basis is the identity."""
+    from facecore import fdt as ffdt
+    from facecore.retarget import keybasis as KB
+
+    f = ffdt.load()
+    ids = [int(k) for k in f.fap_ids]
+    b = KB.jaw_relative(ids)
+    assert b.carry[3] == {k: -1.0 for k in KB.LOWER_LIP}
+    assert {j: b.carry[j] for j in KB.LOWER_LIP_OUTER} == {52: {5: 1.0}, 57: {10: 1.0}, 58: {11: 1.0}}
+    assert b.moved() == {3, *KB.LOWER_LIP}
+    fields = b.key_fields(ids, f.basis)
+    B = np.asarray(f.basis, np.float64)
+    i3, i5, i52 = ids.index(3), ids.index(5), ids.index(52)
+    np.testing.assert_allclose(fields[i3], B[i3] - sum(B[ids.index(k)] for k in KB.LOWER_LIP), atol=1e-12)
+    np.testing.assert_allclose(fields[i52], B[i52] + B[i5], atol=1e-12)
+    np.testing.assert_array_equal(fields[i5], B[i5])
+    rng = np.random.default_rng(3)
+    vals = rng.uniform(-1500, 1500, (5, len(ids)))
+    u = b.key_amounts(ids, vals)
+    np.testing.assert_allclose(np.tensordot(u, fields, axes=1), np.tensordot(vals, B, axes=1), atol=1e-9)
+    np.testing.assert_allclose(u[:, i52], vals[:, i52] + vals[:, i3])  # the outer lip relative to the jaw
+    np.testing.assert_allclose(u[:, i5], vals[:, i5] - vals[:, i52])  # the inner lip relative to the outer
+    np.testing.assert_array_equal(u[:, i3], vals[:, i3])
+    assert KB.PLAIN.plain and KB.PLAIN.key_rows(ids) == {}
+    np.testing.assert_array_equal(KB.PLAIN.key_fields(ids, B), B)
+
+
+def test_fap_preset_converts_into_the_avatars_key_basis():
+    """``preset("fap", ranges, basis)``: the converted keys are T^-1 f / upper bound (clamped), the others are as
+    with plain keys; the mapping file it saves (and one that extends ``fap`` on that avatar) gives the same."""
+    from facecore.retarget import keybasis as KB
+
+    ranges = {3: (0.0, 1000.0), 5: (-700.0, 600.0), 52: (-800.0, 500.0), 19: (-500.0, 1024.0)}
+    clip = make_clip()
+    for k in (52,):
+        clip.values[:, k - 1] = np.random.default_rng(1).uniform(-900, 400, clip.n_frames)
+        clip.mask[:, k - 1] = True
+    b = KB.jaw_relative(sorted(ranges))
+    m = M.preset("fap", ranges, b)
+    k = m.evaluate(clip, ranges).shape_keys()
+    f3, f5, f52 = (clip.values[:, n - 1] for n in (3, 5, 52))
+    np.testing.assert_allclose(k["open_jaw"], np.clip(f3 / 1000.0, 0, 1))
+    np.testing.assert_allclose(k["raise_b_midlip_o"], np.clip((f52 + f3) / 500.0, -1.6, 1.0))
+    np.testing.assert_allclose(k["raise_b_midlip"], np.clip((f5 - f52) / 600.0, -700 / 600, 1.0))
+    plain = M.preset("fap", ranges).evaluate(clip, ranges).shape_keys()
+    np.testing.assert_array_equal(k["close_t_l_eyelid"], plain["close_t_l_eyelid"])
+    np.testing.assert_array_equal(M.preset("fap", ranges, KB.PLAIN).evaluate(clip, ranges).shape_keys()
+                                  ["raise_b_midlip"], plain["raise_b_midlip"])
+    saved = M.parse(json.loads(json.dumps(M.to_json(m))), "saved.json", ranges)
+    np.testing.assert_allclose(saved.evaluate(clip, ranges).shape_keys()["raise_b_midlip"], k["raise_b_midlip"])
+    ext = M.parse({"facecore_mapping": 1, "extends": "fap"}, "ext.json", ranges, b)
+    np.testing.assert_allclose(ext.evaluate(clip, ranges).shape_keys()["raise_b_midlip_o"], k["raise_b_midlip_o"])
+
+
+def test_key_basis_property_round_trips_and_bad_values_are_refused():
+    from facecore.retarget import keybasis as KB
+
+    b = KB.jaw_relative()
+    assert KB.KeyBasis.from_json(b.to_json()) == b
+    assert KB.KeyBasis.from_json(None) is KB.PLAIN and KB.KeyBasis.from_json("") is KB.PLAIN
+    for bad in ("{", '{"carry": {}}', '{"name": "x", "carry": {"3": {"5": "a"}}}', '{"name": "x", "carry": [1]}',
+                '{"name": "x", "carry": {"3": {"5": NaN}}}'):
+        with pytest.raises(KB.KeyBasisError, match=KB.PROP):
+            KB.KeyBasis.from_json(bad)

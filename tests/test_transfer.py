@@ -4,8 +4,9 @@ Ground truth: a held-out MakeHuman identity (``groundtruth.heldout``, not in the
 topology (midpoint subdivision, then two Laplacian relaxation steps with every vertex put back onto the original
 surface (the rims of the openings stay): its triangle + barycentric coordinates on the model's topology are known
 exactly). The FDT's own
-displacement at such a point is the barycentric mix of the FAP field (``fdt.scaled_basis`` for the identity's
-FAPU, i.e. the field per FAP unit of THAT face) at the key's range bound.
+displacement at such a point is the barycentric mix of the key's field (the FAP fields in the key basis the keys
+declare, ``facecore.retarget.keybasis``, scaled for the identity's FAPU, i.e. per FAP unit of THAT face) at the
+key's range bound.
 """
 
 from __future__ import annotations
@@ -53,11 +54,12 @@ def truth_fields(m, f, Vh, corr, keyset):
     T = np.asarray(m.triangles)
     ti, ba = corr
     ratio = f.fapu_mm(fapu(m, Vh)) / f.fapu_mm()
+    ids = [int(x) for x in f.fap_ids]
+    fields = keyset.basis.key_fields(ids, f.basis)
     out = {}
-    for i, k in enumerate(int(x) for x in f.fap_ids):
+    for i, k in enumerate(ids):
         if k in keyset.fap_ranges:
-            out[fap_name(k)] = keyset.fap_ranges[k][1] * ratio[i] * np.einsum(
-                "nk,nkd->nd", ba, np.asarray(f.basis[i], float)[T[ti]])
+            out[fap_name(k)] = keyset.fap_ranges[k][1] * ratio[i] * np.einsum("nk,nkd->nd", ba, fields[i][T[ti]])
     for j, nm in enumerate(m.exp_names):
         if nm in keyset.names:
             out[nm] = np.einsum("nk,nkd->nd", ba, np.asarray(m.exp_basis[j], float)[T[ti]])
@@ -120,9 +122,10 @@ def _mean_head_field(m, f, keyset, nm):
     or the ARKit unit)."""
     from facecore.fdt import fap_name
 
-    for i, k in enumerate(int(x) for x in f.fap_ids):
+    ids = [int(x) for x in f.fap_ids]
+    for i, k in enumerate(ids):
         if k in keyset.fap_ranges and fap_name(k) == nm:
-            return keyset.fap_ranges[k][1] * np.asarray(f.basis[i], float)
+            return keyset.fap_ranges[k][1] * keyset.basis.key_fields(ids, f.basis)[i]
     return np.asarray(m.exp_basis[list(m.exp_names).index(nm)], float)
 
 
@@ -131,10 +134,10 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     """No key end turns more of the remeshed head's triangles over than the FDT's own field does there, and a key
     end that turns any over is one whose source folds the model's own mean head too (a fold the FDT makes only on
     another face's shape is not copied). Measured as the project's own head is (GeometryCheck, through the
-    transfer's own target -> model triangle map): the only key ends with flips outside the triangles the artist-made
-    targets fold by design are the lower-lip FAPs at their jaw-travel (downward) end, as on the demo avatar."""
-    from facecore.fdt import fap_name
-    from facecore.retarget.avatar_spec import JAW_TRAVEL_FAPS, GeometryCheck
+    transfer's own target -> model triangle map): no key end flips a triangle outside those the artist-made targets
+    fold by design, as on the demo avatar (whose jaw-relative key basis the keys share)."""
+    from facecore.retarget import keybasis
+    from facecore.retarget.avatar_spec import GeometryCheck
     from facecore.transfer.geometry import flipped_triangles
 
     m, f = mf
@@ -142,8 +145,8 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
     truth = truth_fields(m, f, Vh, corr, res.keys)
     X, T = np.asarray(m.mean, float), np.asarray(m.triangles)
     judged = GeometryCheck(m).judged[res.model_tri]  # target triangles GeometryCheck would judge for flips
-    jaw_ends = {(fap_name(k), res.keys.slider_min.get(fap_name(k), 0.0)) for k in JAW_TRAVEL_FAPS}
-    extra, not_own, judged_flips = {}, {}, {}
+    assert res.keys.basis == keybasis.jaw_relative([int(k) for k in f.fap_ids])
+    extra, not_own, judged_flips, flips = {}, {}, {}, [0, 0]
     for j, nm in enumerate(res.keys.names):
         if nm.endswith("_ear"):
             continue
@@ -152,12 +155,16 @@ def test_remeshed_head_keys_fold_no_more_than_the_fdt_itself(mf, cm_case):
                 flipped = flipped_triangles(P, P + val * res.keys.offsets[j] / S, F2)
                 ours = flipped.sum()
                 own = flipped_triangles(P, P + val * truth[nm], F2).sum()
-                if (flipped & judged).any() and (nm, val) not in jaw_ends:
+                flips[0] += int((flipped & ~judged).sum())
+                flips[1] += int((flipped & judged).sum())
+                if (flipped & judged).any():
                     judged_flips[(nm, val)] = int((flipped & judged).sum())
                 if ours > own:
                     extra[(nm, val)] = (int(ours), int(own))
                 if ours and not flipped_triangles(X, X + val * _mean_head_field(m, f, res.keys, nm), T).any():
                     not_own[(nm, val)] = int(ours)
+    print(f"\nremeshed head 201, flipped triangles over all key ends: {sum(flips)} = {flips[0]} inside the creases "
+          f"GeometryCheck exempts + {flips[1]} outside")
     assert not extra, extra
     assert not not_own, not_own
     assert not judged_flips, judged_flips
@@ -399,7 +406,12 @@ def test_blender_keys_on_an_imported_obj_head_landmarks_found_on_a_render(bpy_cl
     ranges = {int(k): v for k, v in json.loads(ob["facecore_fap_ranges"]).items()}
     assert set(ranges) == {int(k) for k in rep["fap_ranges"]}
     from facecore.fdt import fap_name
+    from facecore.retarget import keybasis
 
+    ids = [int(x) for x in f.fap_ids]
+    basis = keybasis.KeyBasis.from_json(ob[keybasis.PROP])  # the keys declare their basis, as the demo avatar's
+    assert basis == keybasis.jaw_relative(ids) and rep["key_basis"] == "jaw_relative"
+    fields = basis.key_fields(ids, f.basis)
     base = np.array([v.co for v in kb["Basis"].data])
     M = np.array(ob.matrix_world)[:3, :3]
     face = _face_mask(m, corr)
@@ -415,7 +427,7 @@ def test_blender_keys_on_an_imported_obj_head_landmarks_found_on_a_render(bpy_cl
             assert key.slider_min == pytest.approx(max(-10.0, lo / hi))
         off = (np.array([v.co for v in key.data]) - base) @ M.T / 0.1  # world cm -> mm; OBJ import: Y-up -> Z-up
         off = off @ np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]).T  # Blender Z-up back to the head frame
-        truth = hi * ratio[i] * np.einsum("nk,nkd->nd", corr[1], np.asarray(f.basis[i], float)[T[corr[0]]])
+        truth = hi * ratio[i] * np.einsum("nk,nkd->nd", corr[1], fields[i][T[corr[0]]])
         worst = max(worst, float(np.sqrt(np.mean(np.linalg.norm(off - truth, axis=1)[face] ** 2))))
     print(f"\nautomatic landmarks: residual {rep['landmark_residual_mm']['rms_trusted']:.1f} mm RMS; "
           f"worst FAP key {worst:.2f} mm RMS over the face")
@@ -546,7 +558,7 @@ def test_helpers_eyes_teeth_lashes_found_and_moved(mf, cm_case):
             truth = np.asarray(m.helper_exp_basis[h][m.exp_names.index(key)], float)
         else:
             i = ids.index(int(key == fap_name(3)) * 3 or 19)
-            truth = np.asarray(f.helper_basis[h][i], float) * res.keys.fap_ranges[ids[i]][1] * ratio[i]
+            truth = res.keys.basis.key_fields(ids, f.helper_basis[h])[i] * res.keys.fap_ranges[ids[i]][1] * ratio[i]
         err = float(np.sqrt(np.mean(np.linalg.norm(ours - truth, axis=1) ** 2)))
         print(f"\n{h} {key}: motion {np.linalg.norm(truth, axis=1).max():.1f} mm, error {err:.2f} mm RMS")
         assert err < 0.1 * max(np.linalg.norm(truth, axis=1).max(), 1.0), (h, key, err)

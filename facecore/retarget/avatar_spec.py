@@ -4,12 +4,13 @@ Built from the head model (``facecore.model.load()``: mean (V,3) mm, triangles, 
 teeth / tongue, ``exp_basis`` with the 52 ARKit units) and the FDT (``facecore.fdt.load()``: ``fap_ids``,
 ``ranges`` (n,2) FAP units, ``basis`` (n,V,3) mm per FAP unit):
 
-* the head mesh with a ``Basis`` key and one **FAP-named** key per FDT FAP, its shape = mean + basis *
-  upper bound of the key's range (key value 1.0 = the FAP at that bound; ``slider_min`` = lower/upper for
-  bidirectional FAPs, DEVELOPERS.md), and one **ARKit-named** key per ARKit unit (shape = mean +
-  exp_basis, weight 1.0). The key ranges (stored on the head as ``facecore_fap_ranges``, used by retargeting)
-  are the parts of the FDT ranges over which each key alone keeps the face whole (:func:`whole_key_ranges`,
-  :class:`GeometryCheck`);
+* the head mesh with a ``Basis`` key and one **FAP-named** key per FDT FAP, its shape = mean + the key's field
+  (``facecore.retarget.keybasis``: the FAP's own FDT field, or with the ``jaw_relative`` basis of the real head
+  the lower lip carried by open_jaw) * upper bound of the key's range (key value 1.0 = the key at that bound;
+  ``slider_min`` = lower/upper for bidirectional FAPs, DEVELOPERS.md), and one **ARKit-named** key per ARKit unit
+  (shape = mean + exp_basis, weight 1.0). The key ranges (stored on the head as ``facecore_fap_ranges``, the basis
+  as ``facecore_key_basis``, both used by retargeting) are the parts of the FDT ranges over which each key alone
+  keeps the face whole (:func:`whole_key_ranges`, :class:`GeometryCheck`);
 * helper meshes (eyes, lashes, teeth, tongue), with FAP keys from the FDT's ``helper_basis`` (lashes on the
   lids, lower teeth and tongue with the jaw) and their own ARKit keys when the model has ``helper_exp_basis``;
 * a head bone from the MPEG-4 head pivot (FP 7.1) pointing up.
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import keybasis
 from .mapping import ARKIT_NAMES, fap_name
 from .rotation import HEAD_TO_BLENDER
 
@@ -68,17 +70,20 @@ class AvatarSpec:
     arkit_keys: list  # ARKit-named keys on the head
     source: str  # "model <version> + FDT" or "synthetic"
     fap_ranges: dict = field(default_factory=dict)  # FAP number -> (lower, upper) the keys were built with
+    key_basis: keybasis.KeyBasis = keybasis.PLAIN  # which fields the FAP keys move (``facecore_key_basis``)
 
     @property
     def head(self) -> MeshPart:
         return self.parts[0]
 
 
-def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> AvatarSpec:
+def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None,
+               key_basis: keybasis.KeyBasis | None = None) -> AvatarSpec:
     """Arrays of the demo avatar from a head model and an FDT (duck-typed, see the module docstring).
 
-    ``key_ranges`` FAP -> (lower, upper) FAP units the FAP keys are built for; default: :func:`whole_key_ranges`
-    for a head model with lid/mouth loops and feature points, else the FDT ranges (the synthetic stand-in)."""
+    ``key_ranges`` FAP -> (lower, upper) key units the FAP keys are built for; default: :func:`whole_key_ranges`
+    for a head model with lid/mouth loops and feature points, else the FDT ranges (the synthetic stand-in).
+    ``key_basis``: default :func:`avatar_key_basis` (``jaw_relative`` for such a head model, else plain)."""
     mean = np.asarray(model.mean, dtype=np.float64)
     if fdt is None:  # no FDT yet: ARKit-named keys only
         ids, ranges, basis = [], np.zeros((0, 2)), np.zeros((0, len(mean), 3))
@@ -89,8 +94,11 @@ def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> 
     if basis.shape != (len(ids), len(mean), 3):
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
+    if key_basis is None:
+        key_basis = avatar_key_basis(model, ids)
     if ids and key_ranges is None and hasattr(model, "loops") and hasattr(model, "fp"):
-        key_ranges = cached_whole_key_ranges(model, fdt)
+        key_ranges = cached_whole_key_ranges(model, fdt, key_basis)
+    basis = key_basis.key_fields(ids, basis)
     if key_ranges:
         ranges = np.array([key_ranges.get(k, tuple(ranges[i])) for i, k in enumerate(ids)], dtype=np.float64)
     head = MeshPart("facecore_head", to_blender(mean), np.asarray(model.triangles, dtype=np.int64), "facecore_skin")
@@ -125,6 +133,7 @@ def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> 
             _paint_eye(part, v, np.asarray(tris, dtype=np.int64))
         fb = (getattr(fdt, "helper_basis", {}) or {}).get(hname) if fdt is not None else None
         if fb is not None and len(fb) == len(ids):
+            fb = key_basis.key_fields(ids, fb)
             for i, k in enumerate(ids):  # FAP keys of the helper (teeth follow open_jaw, lids' lashes ...)
                 lo, hi = ranges[i]
                 if hi > 0 and np.abs(fb[i]).max() > 1e-9:
@@ -146,7 +155,16 @@ def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> 
     root = to_blender(np.asarray(pivot, dtype=np.float64))
     tail = to_blender(np.asarray(pivot, dtype=np.float64) + [0.0, 0.6 * height, 0.0])
     return AvatarSpec(parts=parts, bone_head=root, bone_tail=tail, fap_keys=fap_keys, arkit_keys=arkit_keys,
-                      source=source or f"model {getattr(model, 'version', '?')} + FDT", fap_ranges=fap_ranges)
+                      source=source or f"model {getattr(model, 'version', '?')} + FDT", fap_ranges=fap_ranges,
+                      key_basis=key_basis)
+
+
+def avatar_key_basis(model, ids) -> keybasis.KeyBasis:
+    """The basis of facecore's own FAP keys over the FAPs ``ids``: ``jaw_relative`` for a head model whose keys are
+    judged whole (lid/mouth loops and feature points: the real head), plain for the synthetic stand-in grid."""
+    if hasattr(model, "loops") and hasattr(model, "fp"):
+        return keybasis.jaw_relative(ids)
+    return keybasis.PLAIN
 
 
 def _paint_head(part: MeshPart, model, mean: np.ndarray) -> None:
@@ -499,11 +517,6 @@ class GeometryCheck:
         return bad
 
 
-# Lower-lip FAPs (inner 2.3/2.8/2.9, outer 8.2/8.7/8.8): MPEG-4's open_jaw leaves the lips where they are, so these
-# FAPs carry the whole jaw travel of every open mouth on their own and keep the FDT's downward range.
-JAW_TRAVEL_FAPS = (5, 10, 11, 52, 57, 58)
-
-
 def _mirror_name(name: str) -> str:
     for a, b in (("_l_", "_r_"), ("_lm", "_rm")):
         if a in name:
@@ -511,19 +524,22 @@ def _mirror_name(name: str) -> str:
     return name
 
 
-CRITERION_VERSION = "4"  # bump when a bound or a criterion above changes (invalidates cached key ranges)
+CRITERION_VERSION = "5"  # bump when a bound or a criterion above changes (invalidates cached key ranges)
 
 
-def cached_whole_key_ranges(model, fdt) -> dict:
-    """:func:`whole_key_ranges`, cached in ``cache_dir("avatar")`` by the model version, the FDT's bytes and
-    CRITERION_VERSION (the search takes seconds; the result is deterministic)."""
+def cached_whole_key_ranges(model, fdt, key_basis: keybasis.KeyBasis | None = None) -> dict:
+    """:func:`whole_key_ranges`, cached in ``cache_dir("avatar")`` by the model version, the FDT's bytes, the key
+    basis (default :func:`avatar_key_basis`) and CRITERION_VERSION (the search takes seconds; the result is
+    deterministic)."""
     import hashlib
     import json
     import os
 
     from facecore.paths import cache_dir
 
-    h = hashlib.sha256(f"{getattr(model, 'version', '?')}|{CRITERION_VERSION}".encode())
+    ids = [int(x) for x in np.asarray(fdt.fap_ids).ravel()]
+    key_basis = key_basis if key_basis is not None else avatar_key_basis(model, ids)
+    h = hashlib.sha256(f"{getattr(model, 'version', '?')}|{CRITERION_VERSION}|{key_basis.to_json()}".encode())
     h.update(np.ascontiguousarray(np.asarray(fdt.basis, dtype=np.float32)).tobytes())
     h.update(np.ascontiguousarray(np.asarray(fdt.ranges, dtype=np.float64)).tobytes())
     for name in sorted(getattr(fdt, "helper_basis", {}) or {}):
@@ -533,7 +549,7 @@ def cached_whole_key_ranges(model, fdt) -> dict:
         return {int(k): tuple(v) for k, v in json.loads(path.read_text()).items()}
     except (OSError, ValueError):
         pass
-    out = whole_key_ranges(model, fdt)
+    out = whole_key_ranges(model, fdt, key_basis=key_basis)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
@@ -544,26 +560,28 @@ def cached_whole_key_ranges(model, fdt) -> dict:
     return out
 
 
-def whole_key_ranges(model, fdt, check: GeometryCheck | None = None, steps: int = 8) -> dict:
-    """FAP number -> (lower, upper) of the demo avatar's FAP keys: the part of each FDT range over which the FAP's
-    field ALONE keeps the face whole (:class:`GeometryCheck`, head and helpers), found by bisection on each side
-    (``steps`` halvings, rounded towards 0 to whole FAP units); a left/right pair shares the narrower of its two.
-    The FDT ranges come from the standard's sources (e.g. +-900 ENS = 46 mm of eyebrow travel) and are far beyond
-    what one key can show while the neighbouring feature points hold still. Exception: the downward end of the
-    lower-lip FAPs (``JAW_TRAVEL_FAPS``) stays the FDT's, alone they fold the lower lip there."""
+def whole_key_ranges(model, fdt, check: GeometryCheck | None = None, steps: int = 8,
+                     key_basis: keybasis.KeyBasis | None = None) -> dict:
+    """FAP number -> (lower, upper) of the demo avatar's FAP keys, in key units (FAP units of the key's own FAP):
+    the part of each FDT range over which the key's field (``key_basis``, default :func:`avatar_key_basis`) ALONE
+    keeps the face whole (:class:`GeometryCheck`, head and helpers), found by bisection on each side (``steps``
+    halvings, rounded towards 0 to whole FAP units); a left/right pair shares the narrower of its two. The FDT
+    ranges come from the standard's sources (e.g. +-900 ENS = 46 mm of eyebrow travel) and are far beyond what one
+    key can show while the neighbouring feature points hold still."""
     from facecore.fdt import FAP_TABLE
 
     check = check or GeometryCheck(model)
     mean = np.asarray(model.mean, dtype=np.float64)
-    basis = np.asarray(fdt.basis)
-    hb = getattr(fdt, "helper_basis", {}) or {}
-    hrest = {h: np.asarray(v, dtype=np.float64) for h, (v, _) in (getattr(model, "helpers", {}) or {}).items()}
     ids = [int(x) for x in np.asarray(fdt.fap_ids).ravel()]
+    key_basis = key_basis if key_basis is not None else avatar_key_basis(model, ids)
+    basis = key_basis.key_fields(ids, fdt.basis)
+    hb = {h: key_basis.key_fields(ids, v) for h, v in (getattr(fdt, "helper_basis", {}) or {}).items()}
+    hrest = {h: np.asarray(v, dtype=np.float64) for h, (v, _) in (getattr(model, "helpers", {}) or {}).items()}
     by_name = {FAP_TABLE[k][0]: k for k in ids}
     out = {}
     for i, k in enumerate(ids):
-        field = basis[i].astype(np.float64)
-        hfield = {h: np.asarray(hb[h][i], dtype=np.float64) for h in hrest if h in hb}
+        field = basis[i]
+        hfield = {h: hb[h][i] for h in hrest if h in hb}
 
         def whole(v):
             helpers = {h: hrest[h] + v * hf for h, hf in hfield.items()}
@@ -573,7 +591,7 @@ def whole_key_ranges(model, fdt, check: GeometryCheck | None = None, steps: int 
 
         ends = []
         for side, lim in enumerate((float(fdt.ranges[i][0]), float(fdt.ranges[i][1]))):
-            if lim == 0 or (side == 0 and k in JAW_TRAVEL_FAPS) or whole(lim):
+            if lim == 0 or whole(lim):
                 ends.append(lim)
                 continue
             lo, hi = 0.0, 1.0

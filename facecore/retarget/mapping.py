@@ -25,7 +25,9 @@ from the track's quaternions when given, else from FAPs 48-50; the Blender side 
 chosen bone's local space (``target="bone"``) or the object's rotation (``target="object"``).
 
 Presets: ``fap`` (every FAP with an FDT range except 48-50 -> the same-named shape key, clamped to
-``[lower/upper, 1]``; head -> bone ``head``) and ``arkit`` (the 52 ARKit weights -> ARKit-named keys,
+``[lower/upper, 1]``; on an avatar whose keys have another basis (``facecore.retarget.keybasis``, e.g. the demo
+avatar's ``jaw_relative``) the keys whose FAP values it converts take ``T^-1 f`` as a weighted sum of
+``fap_units`` sources; head -> bone ``head``) and ``arkit`` (the 52 ARKit weights -> ARKit-named keys,
 clamped to [0, 1]; head -> bone ``head``). A custom JSON file (``load_json``) may ``extend`` a preset.
 
 JSON format (``"facecore_mapping": 1``)::
@@ -410,8 +412,11 @@ def _scale_rotation(q: np.ndarray, gain: float) -> np.ndarray:
 
 # -- presets ----------------------------------------------------------------------------------------
 
-def fap_preset(ranges: dict[int, tuple[float, float]]) -> Mapping:
-    """FAP name -> same-named shape key, value FAP / upper bound, clamped to [lower/upper, 1]."""
+def fap_preset(ranges: dict[int, tuple[float, float]], basis=None) -> Mapping:
+    """FAP name -> same-named shape key, value FAP / upper bound, clamped to [lower/upper, 1]. ``basis``: the
+    avatar's ``facecore.retarget.keybasis.KeyBasis`` (None = plain): a key whose amount is not its own FAP's gets
+    ``sum_i w_i * fap_units.i / upper bound`` with the weights of ``basis.key_rows``."""
+    rows = basis.key_rows(sorted(ranges)) if basis is not None and not basis.plain else {}
     channels = []
     for k in sorted(ranges):
         if k in HEAD_FAPS or k < 3:
@@ -420,8 +425,11 @@ def fap_preset(ranges: dict[int, tuple[float, float]]) -> Mapping:
         if hi <= 0:
             continue
         name = fap_name(k)
-        channels.append(Channel(target=f"key:{name}", sources=((f"fap.{name}", 1.0),),
-                                clamp=(min(0.0, lo / hi), 1.0)))
+        if k in rows:
+            sources = tuple((f"fap_units.{fap_name(i)}", w / hi) for i, w in sorted(rows[k].items()))
+        else:
+            sources = ((f"fap.{name}", 1.0),)
+        channels.append(Channel(target=f"key:{name}", sources=sources, clamp=(min(0.0, lo / hi), 1.0)))
     return Mapping(name="fap", channels=channels, head=HeadSpec("bone", "head"))
 
 
@@ -431,21 +439,23 @@ def arkit_preset() -> Mapping:
     return Mapping(name="arkit", channels=channels, head=HeadSpec("bone", "head"))
 
 
-def preset(name: str, ranges: dict[int, tuple[float, float]] | None = None) -> Mapping:
+def preset(name: str, ranges: dict[int, tuple[float, float]] | None = None, basis=None) -> Mapping:
+    """A preset mapping; ``basis``: the avatar's key basis for ``fap`` (see :func:`fap_preset`)."""
     if name == "fap":
         if ranges is None:
             raise MappingError("the 'fap' mapping needs the FDT ranges (facecore.fdt)")
-        return fap_preset(ranges)
+        return fap_preset(ranges, basis)
     if name == "arkit":
         return arkit_preset()
     raise MappingError(f"unknown mapping preset '{name}' (choose {', '.join(PRESETS)} or a JSON file)")
 
 
-def resolve(spec: str, ranges: dict[int, tuple[float, float]] | None = None) -> Mapping:
-    """``"fap"``, ``"arkit"`` or a path to a JSON mapping file."""
+def resolve(spec: str, ranges: dict[int, tuple[float, float]] | None = None, basis=None) -> Mapping:
+    """``"fap"``, ``"arkit"`` or a path to a JSON mapping file (``basis``: the avatar's key basis, for ``fap`` and
+    a file that extends it)."""
     if spec in PRESETS:
-        return preset(spec, ranges)
-    return load_json(spec, ranges)
+        return preset(spec, ranges, basis)
+    return load_json(spec, ranges, basis)
 
 
 # -- JSON -------------------------------------------------------------------------------------------
@@ -498,7 +508,8 @@ def _check_source(label, where, sid, ranges):
     raise MappingError(f"{label}: {where}: unknown source kind '{kind}' (fap, fap_units, arkit, head)")
 
 
-def parse(doc, label: str = "<mapping>", ranges: dict[int, tuple[float, float]] | None = None) -> Mapping:
+def parse(doc, label: str = "<mapping>", ranges: dict[int, tuple[float, float]] | None = None,
+          basis=None) -> Mapping:
     """Build a ``Mapping`` from a decoded JSON document; errors name ``label`` and the offending key."""
     if not isinstance(doc, dict):
         raise MappingError(f"{label}: the top level must be a JSON object")
@@ -514,7 +525,7 @@ def parse(doc, label: str = "<mapping>", ranges: dict[int, tuple[float, float]] 
         if ext not in PRESETS:
             raise MappingError(f"{label}: 'extends': expected one of {list(PRESETS)}, got {ext!r}")
         try:
-            base = preset(ext, ranges)
+            base = preset(ext, ranges, basis)
         except MappingError as exc:
             raise MappingError(f"{label}: 'extends': {exc}") from None
     channels: dict[str, Channel] = {c.target: c for c in (base.channels if base else [])}
@@ -601,7 +612,7 @@ def parse(doc, label: str = "<mapping>", ranges: dict[int, tuple[float, float]] 
     return Mapping(name=str(name), channels=list(channels.values()), head=head, source_file=label)
 
 
-def load_json(path, ranges: dict[int, tuple[float, float]] | None = None) -> Mapping:
+def load_json(path, ranges: dict[int, tuple[float, float]] | None = None, basis=None) -> Mapping:
     """Read a JSON mapping file; every error names the file (and the key)."""
     p = Path(path)
     if not p.is_file():
@@ -614,7 +625,7 @@ def load_json(path, ranges: dict[int, tuple[float, float]] | None = None) -> Map
         raise MappingError(f"{p}: not valid JSON (nested too deeply)") from None
     except OSError as exc:
         raise MappingError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    return parse(doc, str(p), ranges)
+    return parse(doc, str(p), ranges, basis)
 
 
 def to_json(m: Mapping) -> dict:

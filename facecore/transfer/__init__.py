@@ -46,6 +46,7 @@ class TransferResult:
             "n_fap_keys": sum(k == "fap" for k in self.keys.kinds),
             "n_arkit_keys": sum(k == "arkit" for k in self.keys.kinds),
             "fap_ranges": {str(k): list(v) for k, v in self.keys.fap_ranges.items()},
+            "key_basis": self.keys.basis.name if self.keys.basis is not None else None,
             "landmark_residual_mm": {"rms": float(np.sqrt(np.mean(r[ok] ** 2))), "max": float(r[ok].max()),
                                      "rms_trusted": float(np.sqrt(np.mean(r[main] ** 2))) if main.any() else None,
                                      "trusted": [int(i) for i in np.nonzero(main)[0]],

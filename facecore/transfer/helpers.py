@@ -99,6 +99,8 @@ def keys(model, fdt, reg, helper: str, V_obj: np.ndarray, fapu: dict, body_keys)
 
     ids = [int(x) for x in np.asarray(fdt.fap_ids).ravel()]
     hb = (getattr(fdt, "helper_basis", {}) or {}).get(helper)
+    if hb is not None and body_keys.basis is not None:  # the helper moves with the body's keys (their basis)
+        hb = body_keys.basis.key_fields(ids, hb)
     he = (getattr(model, "helper_exp_basis", {}) or {}).get(helper)
     names, fields, kinds = [], [], []
     for nm, kind in zip(body_keys.names, body_keys.kinds):
