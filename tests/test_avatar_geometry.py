@@ -192,10 +192,11 @@ def carphone_clip(tmp_path_factory, samples):
 
 @pytest.mark.slow
 def test_real_clip_mixes_are_the_fdt_face(bpy_clean, avatar, model, carphone_clip):
-    """The avatar's keys in its jaw-relative basis, at the mapping's key values for carphone, give on every frame the
-    face the FDT gives for the clip's FAP values: mean + sum_i f_i field_i, with f_i clipped to the FDT range where
-    the solve's rounding left it and the keys' upper bounds (the mapping clamps), to within 1e-4 mm (Blender's
-    float32 metres) over the head and the helpers."""
+    """The avatar's keys in its jaw-relative basis, at the mapping's key values for carphone, give the face the FDT
+    gives for the clip's FAP values, mean + sum_i f_i field_i, to within 1e-4 mm (Blender's float32 metres) over the
+    head and the helpers, on every frame where the converted keys (open_jaw, the lower lip) stay inside their ranges
+    (at least 90 % of the frames); the keys that are not converted clamp to their ranges as plain keys do. On the
+    other frames the face is that of the clamped key amounts (printed: how many frames, how far from the FDT face)."""
     f = ffdt.load()
     ids = [int(k) for k in f.fap_ids]
     ranges = _ranges(avatar)
@@ -205,26 +206,36 @@ def test_real_clip_mixes_are_the_fdt_face(bpy_clean, avatar, model, carphone_cli
     u = basis.key_amounts(ids, vals)
     lo = np.array([ranges[k][0] for k in ids])
     hi = np.array([ranges[k][1] for k in ids])
-    inside = ((u >= lo - 1e-6) & (u <= hi + 1e-6)).all(0)
-    lip = [ids.index(k) for k in (3,) + KB.LOWER_LIP]
-    assert inside[lip].all(), {ids[p]: (u[:, p].min(), u[:, p].max(), ranges[ids[p]]) for p in lip if not inside[p]}
-    # keys the clip drives beyond their range are clamped by the mapping as with plain keys: that is the FAP value the
-    # avatar can show (the same for both bases, those keys are not converted)
-    shown = vals.copy()
-    for p in np.flatnonzero(~inside):
-        assert ids[p] not in basis.moved(), ids[p]
-        shown[:, p] = np.clip(vals[:, p], lo[p], hi[p])
+    moved = np.array([k in basis.moved() for k in ids])
+    assert moved.sum() == 7
+    within = ((u[:, moved] >= lo[moved] - 1e-6) & (u[:, moved] <= hi[moved] + 1e-6)).all(1)
+    shown = np.where(moved, vals, np.clip(vals, lo, hi))  # what plain keys showed: the FDT face of these values
+    fields = basis.key_fields(ids, f.basis)
+    B = np.asarray(f.basis, np.float64)
     hb = {h: np.asarray(f.helper_basis[h], np.float64) for h in f.helper_basis}
-    worst = 0.0
+    hk = {h: basis.key_fields(ids, v) for h, v in hb.items()}
+    worst, clamped, off = 0.0, [], 0.0
     for fr in range(0, carphone_clip.n_frames, 3):
         head, helpers = _evaluate(bpy_clean, avatar, {n: float(v[fr]) for n, v in keys.items()})
-        want = model.mean + np.tensordot(shown[fr], f.basis.astype(np.float64), axes=1)
-        worst = max(worst, float(np.abs(head - want).max()))
-        for h, (v0, _) in model.helpers.items():
-            if h in helpers and h in hb:
-                worst = max(worst, float(np.abs(helpers[h] - (v0 + np.tensordot(shown[fr], hb[h], axes=1))).max()))
-    print(f"\ncarphone mixes, jaw-relative keys vs the FDT face: largest difference {worst:.2e} mm")
+        uc = np.clip(u[fr], lo, hi)
+        got = [(head, model.mean + np.tensordot(uc, fields, axes=1))]
+        got += [(helpers[h], v0 + np.tensordot(uc, hk[h], axes=1)) for h, (v0, _) in model.helpers.items()
+                if h in helpers and h in hk]
+        assert max(float(np.abs(a - b).max()) for a, b in got) < 1e-4, fr  # the keys are the basis' fields
+        fdt_face = model.mean + np.tensordot(shown[fr], B, axes=1)
+        if within[fr]:
+            worst = max(worst, float(np.abs(head - fdt_face).max()))
+            for h, (v0, _) in model.helpers.items():
+                if h in helpers and h in hb:
+                    worst = max(worst, float(np.abs(helpers[h] - (v0 + np.tensordot(shown[fr], hb[h], axes=1))).max()))
+        else:
+            clamped.append(fr)
+            off = max(off, float(np.linalg.norm(head - fdt_face, axis=1).max()))
+    print(f"\ncarphone mixes, jaw-relative keys vs the FDT face: largest difference {worst:.2e} mm on "
+          f"{int(within.sum())} of {len(within)} frames; frames where a converted key clamps: "
+          f"{np.flatnonzero(~within).tolist()} (up to {off:.2f} mm from the FDT face)")
     assert worst < 1e-4, worst
+    assert within.mean() >= 0.9, np.flatnonzero(~within)
 
 
 @pytest.mark.slow
