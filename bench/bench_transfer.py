@@ -6,7 +6,9 @@ in cm; landmarks given (the JSON override path; the automatic path adds Blender 
 Figures: the whole ``facecore.transfer.transfer`` (registration + correspondence + all keys; target < 30 s), its
 stages (similarity + identity fit with non-rigid ICP; closest points + falloff; local rotations, the gradient-domain
 step + the 102 keys), and a nearest-vertex copy of the same fields as the peer (what the local-frame transfer
-replaces).
+replaces); the head's triangles turned over at all key ends (1 and slider_min), outside and inside the creases
+that the model's own artist-made targets fold (``GeometryCheck.judged``, through the transfer's target -> model
+triangle map; issue 13: none outside).
 """
 
 from __future__ import annotations
@@ -57,9 +59,11 @@ def run(ctx):
         ft = T.deform.FieldTransfer(m, reg, corr, F, T.deform.SMOOTH_STEPS)
         ks = T.keys.build(m, f, ft, fp, T.keys.key_ranges(m, f))
         t3 = time.perf_counter()
-        return reg, (t1 - t0, t2 - t1, t3 - t2), len(ks.names)
+        return reg, (t1 - t0, t2 - t1, t3 - t2), ks, ft.model_tri
 
-    reg, (t_reg, t_corr, t_keys), n_keys = stages()
+    reg, (t_reg, t_corr, t_keys), ks, model_tri = stages()
+    n_keys = len(ks.names)
+    flips = _flips(m, tgt, F, ks, model_tri)
     fields = np.concatenate([np.asarray(f.basis, float), np.asarray(m.exp_basis[:52], float)])
 
     def nearest_copy():
@@ -75,4 +79,24 @@ def run(ctx):
         dict(figure="  correspondence (normal-aware closest points + falloff)", value=t_corr, unit="s", note=note),
         dict(figure="  key transfer (local rotations, gradients, FAPU, smoothing, all keys)", value=t_keys, unit="s",
              note=note),
+        dict(figure="flipped triangles over all key ends, outside the creases the model's targets fold",
+             value=flips[0], unit="triangles", note=f"{note}; inside those creases: {flips[1]}; target 0"),
     ]
+
+
+def _flips(m, V, F, ks, model_tri):
+    """(outside, inside) the exempt creases: target triangles turned over at every key's ends (1 and slider_min),
+    summed over the keys (ears left out, as the transfer tests do)."""
+    from facecore.retarget.avatar_spec import GeometryCheck
+    from facecore.transfer.geometry import flipped_triangles
+
+    judged = GeometryCheck(m).judged[model_tri]
+    out = [0, 0]
+    for j, nm in enumerate(ks.names):
+        if nm.endswith("_ear"):
+            continue
+        for val in {1.0, ks.slider_min.get(nm, 1.0)}:
+            fl = flipped_triangles(V, V + val * ks.offsets[j], F)
+            out[0] += int((fl & judged).sum())
+            out[1] += int((fl & ~judged).sum())
+    return out

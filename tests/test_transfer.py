@@ -503,8 +503,9 @@ def _mediapipe_face():
 @pytest.mark.slow
 def test_head_from_another_source_mediapipe_canonical_face(mf):
     """A face of another source and topology (no ground truth for its motion): the unit (cm) and the size are
-    found, the face surface is reached, keys are made for all FAPs and ARKit units, the lips and lids move the
-    right way. Measured, printed: landmark and surface residuals, folded triangles per key."""
+    found, the face surface is reached, keys are made for all FAPs and ARKit units, no key end (1 and slider_min)
+    turns a triangle over, the lips and lids move the right way. Measured, printed: landmark and surface residuals,
+    folded triangles per key end."""
     from facecore.fdt import fap_name
     from facecore.transfer import transfer
     from facecore.transfer.geometry import flipped_triangles
@@ -516,12 +517,14 @@ def test_head_from_another_source_mediapipe_canonical_face(mf):
     assert rep["unit"] == "cm" and 0.09 < res.reg.s < 0.125
     assert rep["n_fap_keys"] >= 48 and rep["n_arkit_keys"] == 52
     assert rep["surface_residual_mm"]["rms"] < 2.0
-    folds = {nm: int(flipped_triangles(V, V + res.keys.offsets[j], tri).sum()) for j, nm in enumerate(res.keys.names)}
+    folds = {(nm, val): int(flipped_triangles(V, V + val * res.keys.offsets[j], tri).sum())
+             for j, nm in enumerate(res.keys.names) for val in {1.0, res.keys.slider_min.get(nm, 1.0)}}
     print(f"\nMediaPipe face: s {res.reg.s:.4f}, landmark residual {rep['landmark_residual_mm']['rms_trusted']:.1f} mm "
           f"(trusted) / {rep['landmark_residual_mm']['rms']:.1f} (all), surface {rep['surface_residual_mm']['rms']:.2f} "
           f"mm RMS; keys with folds: { {k: v for k, v in folds.items() if v} }; beyond the FDT's own (report): "
           f"{rep['folds_beyond_source']}")
     assert rep["folds_beyond_source"] == {}
+    assert not any(folds.values())  # no key end turns a triangle over (the jaw-relative lower-lip keys included)
     k = res.keys.names.index
     mid_upper, mid_lower = 0, 17  # MediaPipe vertices on the outer lip midline (dlib 51 and 57)
     lid_upper = 159  # left-image upper lid (the face's right eye)
