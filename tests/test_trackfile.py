@@ -51,3 +51,21 @@ def test_cached_track_is_current_only_for_this_version_and_model():
     assert not _track(meta={"facecore_version": "0.0.0"}).is_current()
     assert not _track(meta={}).is_current()
     assert not _track(model_version="another-model").is_current()
+
+
+def test_gaze_round_trip_and_older_tracks_without_gaze(tmp_path):
+    """The gaze arrays (facecore.track.gaze) round-trip; a track written without them (older files) loads with
+    None, and a gaze out of range or without its confidence is refused naming the file."""
+    g = np.full((4, 2, 2), np.nan, np.float32)
+    g[1] = [[0.1, -0.05], [0.12, -0.04]]
+    c = np.zeros((4, 2), np.float32)
+    c[1] = [0.8, 0.7]
+    u = Track.load(_track(gaze=g, gaze_confidence=c).save(tmp_path / "g.npz"))
+    assert np.array_equal(u.gaze, g, equal_nan=True) and np.array_equal(u.gaze_confidence, c)
+    assert u.to_json_dict()["frames"][1]["gaze"] == [[0.1, -0.05], [0.12, -0.04]]
+    old = Track.load(_track().save(tmp_path / "old.npz"))
+    assert old.gaze is None and old.gaze_confidence is None and "gaze" not in old.to_json_dict()["frames"][0]
+    with pytest.raises(TrackFileError, match=r"bad.npz: 'gaze' at frame 1 is out of range"):
+        _track(gaze=g * 100, gaze_confidence=c).save(tmp_path / "bad.npz")
+    with pytest.raises(TrackFileError, match=r"bad.npz: 'gaze' and 'gaze_confidence' must be given together"):
+        _track(gaze=g).save(tmp_path / "bad.npz")

@@ -15,6 +15,14 @@ the neutral pose: with ``R = R_n @ R_rel`` (both head -> camera, ``R_n`` from th
 ``R_rel = Rx(pitch) Ry(yaw) Rz(roll)`` decomposed with the Euler convention of
 :mod:`facecore.track.pose` (pitch > 0 head down, yaw > 0 to its own left, roll > 0 to its right).
 
+Eyeball rotation FAPs 23-26 (yaw_l, yaw_r, pitch_l, pitch_r eyeball, AU = 1e-5 rad) are the track's ``gaze``
+(``facecore.track.gaze``: per eye the eyeball's yaw, > 0 towards the face's own left, and pitch, > 0 down, in the
+head frame; 0 = along the face's forward axis, the MPEG-4 neutral gaze, not the gaze of the neutral frames). An
+eye the tracker did not measure in a frame (closed, too small, confidence 0) or a frame it does not trust gets
+the value interpolated from the eye's measured neighbours, as an untrusted frame below; an eye's two FAPs are
+present (masked in) when the track has gaze and that eye was measured in at least one frame, absent in a track
+without gaze (``facecore.fap.arkit`` then gives the ``eyeLook*`` keys 0).
+
 Frames the tracker does not trust (lost, low-confidence status, confidence below ``min_confidence``)
 get confidence 0 in the clip and values interpolated from their trusted neighbours
 (:mod:`facecore.fap.filter`), never solved from their coefficients.
@@ -77,6 +85,29 @@ def relative_rotation_au(quaternions: np.ndarray, q_neutral: np.ndarray) -> np.n
         R_rel = Rn.T @ pose.quat_to_matrix(q)
         out[i] = np.radians(pose.matrix_to_euler(pose.R0 @ R_rel)) / table.AU_RAD
     return out
+
+
+#: FAPs yaw_l_eyeball, yaw_r_eyeball, pitch_l_eyeball, pitch_r_eyeball and where they sit in a track's gaze
+#: (F, 2, 2) array: (eye: 0 left / 1 right, angle: 0 yaw / 1 pitch)
+EYEBALL_FAPS = (23, 24, 25, 26)
+_GAZE_INDEX = ((0, 0), (1, 0), (0, 1), (1, 1))
+
+
+def eyeball_au(track, trusted: np.ndarray) -> tuple[list, np.ndarray]:
+    """The eyeball FAPs of ``track.gaze`` (radians): ``(numbers, values (F, n))`` in AU (1e-5 rad), NaN where the
+    eye was not measured (confidence 0) or ``trusted`` (F,) is False; a FAP whose eye was never measured (or a
+    track without gaze) is left out."""
+    gaze = getattr(track, "gaze", None)
+    if gaze is None:
+        return [], np.zeros((track.n_frames, 0))
+    g = np.asarray(gaze, np.float64)
+    c = np.asarray(track.gaze_confidence, np.float64)
+    out = np.full((len(g), len(EYEBALL_FAPS)), np.nan)
+    for j, (e, a) in enumerate(_GAZE_INDEX):
+        ok = trusted & (c[:, e] > 0) & np.isfinite(g[:, e, a])
+        out[ok, j] = g[ok, e, a] / table.AU_RAD
+    keep = np.isfinite(out).any(axis=0)
+    return [n for n, k in zip(EYEBALL_FAPS, keep) if k], out[:, keep]
 
 
 class FapEstimator:
@@ -180,6 +211,9 @@ def estimate(track, model=None, fdt=None, options: EstimateOptions | None = None
     rot[~trusted] = np.nan
     allcols = cols + [n - 1 for n in table.HEAD_ROTATION]
     raw = np.concatenate([sol, rot], axis=1)
+    eye_faps, eyes = eyeball_au(track, trusted)
+    allcols += [n - 1 for n in eye_faps]
+    raw = np.concatenate([raw, eyes], axis=1)
     settings = options.smooth or ffilter.SmoothSettings(enabled=False)
     settings = ffilter.SmoothSettings(**{**settings.__dict__, "min_confidence": options.min_confidence})
     vals = ffilter.smooth_values(raw, float(track.fps), [c + 1 for c in allcols], trusted, settings, est.ranges)

@@ -46,7 +46,8 @@ def frame_values(r) -> dict:
     return {"frame": r.index, "time": r.time, "status": STATUS_CODES[r.status], "confidence": r.confidence,
             "quaternion": r.quaternion, "rotation_deg": r.rotation_deg, "translation": r.translation,
             "expression": r.expression, "landmarks": r.landmarks, "n_semantic": r.n_semantic,
-            "n_silhouette": r.n_silhouette, "n_interest": r.n_interest}
+            "n_silhouette": r.n_silhouette, "n_interest": r.n_interest, "gaze": r.gaze,
+            "gaze_confidence": r.gaze_confidence}
 
 
 def _header(video, fps, width, height, tracker: Tracker) -> dict:

@@ -59,13 +59,14 @@ from .camera import Camera
 from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, is_flip
 from .deformable import DeformableModel, SurfacePoints
 from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame, rigid_weight
+from .gaze import EYE_ROWS, GazeStage
 from .identity import IdentityAccumulator
 from .interest import face_corners, match_lk
 from .keyframes import Keyframe, KeyframeStore
 from .lids import LidStage
 from .lmoffset import LandmarkOffsets
 from .meshmap import render
-from .pose import matrix_to_euler, matrix_to_quat, refine_pose
+from .pose import matrix_to_euler, matrix_to_quat, quat_to_matrix, refine_pose
 from .posit import solve_pnp
 from .ransac import ransac_pose
 from . import semantic
@@ -149,6 +150,10 @@ class FrameResult:
     # faces the detector found in this frame when it ran ((re)initialisation, recovery; 0 = it did not run). With
     # several, the tracker takes the largest; while tracking it follows the face it started on.
     faces_detected: int = 0
+    # eyeball rotation per eye [left, right] (MPEG-4 sides): [yaw, pitch] radians in the head frame, NaN where the
+    # eye was not measured (closed, too small, no model eyes), and its confidence in [0, 1] (facecore.track.gaze)
+    gaze: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))
+    gaze_confidence: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 def _default_predictor():
@@ -209,6 +214,10 @@ class Tracker:
         self.rng = np.random.default_rng(self.cfg.seed)
         self.inner = SurfacePoints(model.lm_tri[17:], model.lm_bary[17:])
         self.lids = LidStage(model, SurfacePoints(model.lm_tri, model.lm_bary))
+        head = model.extra.get("head_model")
+        self.gaze = (GazeStage(head.eye_centres, head.pupils)
+                     if hasattr(head, "eye_centres") and hasattr(head, "pupils") else None)
+        self._eye_points = [SurfacePoints(model.lm_tri[list(r)], model.lm_bary[list(r)]) for r in EYE_ROWS]
         face_tri = ~model.artificial[model.triangles].any(axis=1)
         self.face_triangles = face_tri
         self.keyframes = KeyframeStore()
@@ -293,6 +302,7 @@ class Tracker:
         timings: dict = {}
         res = None
         self._faces_seen = 0
+        self._lid_uv = None  # the frame's located lid landmarks (68, 2) px, set by _track
         with single_threaded():
             if self.tracking:
                 res = self._track(gray, index, time, timings)
@@ -300,10 +310,30 @@ class Tracker:
                     res = self._try_recover(gray, index, time, timings, res)
             if res is None:
                 res = self._initialise(gray, index, time, timings)
+            if self.gaze is not None and res.status != "lost":
+                # the eye outline: the reported landmarks (smooth, the model's lids); whether an eye is closed: the
+                # lid landmarks located in this frame (the lid stage's), which follow a closing lid all the way
+                located = None if res.status == "reinit" else self._lid_uv
+                t = _time.perf_counter()
+                res.gaze, res.gaze_confidence, _ = self.gaze.estimate(
+                    gray, res.landmarks, quat_to_matrix(res.quaternion), res.translation, self.camera,
+                    self._eye_shift(), located)
+                timings["gaze"] = _time.perf_counter() - t
         timings["total"] = _time.perf_counter() - t0
         res.timings = timings
         res.faces_detected = self._faces_seen
         return res
+
+    def _eye_shift(self) -> np.ndarray:
+        """(2, 3) mm, head frame, per eye [left, right]: how far the identity and the performer's landmark offsets
+        move that eye's six lid landmarks from the mean head's, on average: the eyeball centre moves with them."""
+        out = np.empty((2, 3))
+        for e, (pts, rows) in enumerate(zip(self._eye_points, EYE_ROWS)):
+            d = pts.eval(self.neutral) - pts.eval(self.model.mean)
+            if self.cfg.landmark_offsets:
+                d = d + self.lm_offset[list(rows)]
+            out[e] = d.mean(axis=0)
+        return out
 
     _STATE = ("tracking", "R", "T", "R_prev", "T_prev", "a_exp", "prev_gray", "prev_pts", "prev_surf",
               "low_count", "_jaw_points")
@@ -532,10 +562,10 @@ class Tracker:
             self._reset_tracking()
             return self._lost(index, time, timings)
         # 5b. each eye's opening from its own lid landmarks (facecore.track.lids): reported, not fed back
-        lid_uv = self.lids.relocate(self.predictor, gray, lm)
-        a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera, lid_uv, inside)
+        self._lid_uv = self.lids.relocate(self.predictor, gray, lm)
+        a_report = self.lids.solve(res.a_exp, self.neutral, res.R, res.T, self.camera, self._lid_uv, inside)
         if cfg.debug:
-            debug["lids"] = lid_uv
+            debug["lids"] = self._lid_uv
         timings["fit"] = _time.perf_counter() - t
         # 6. confidence (facecore.track.confidence): the fit's, scaled by the image support, zero on a textureless
         # picture or a flip

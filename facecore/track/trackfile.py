@@ -12,6 +12,11 @@ landmarks are NaN). Units and frames (see DEVELOPERS.md):
 * ``landmarks`` (F, 68, 2): the model's 68 landmarks projected into the image, pixels.
 * ``confidence`` (F,) in [0, 1]; ``status`` (F,) int codes, see ``STATUS_NAMES``.
 * ``focal_px``: the pinhole focal length used, pixels; principal point at ``(cx, cy)``, pixels.
+* ``gaze`` (F, 2, 2) ``[yaw, pitch]`` radians per eye ``[left, right]`` (MPEG-4 sides: left = the face's own left,
+  dlib 42-47): the eyeball rotation in the head frame, yaw > 0 towards the face's left, pitch > 0 down, 0 = along
+  the face's forward axis (``facecore.track.gaze``); NaN where the eye was not measured (closed, too small, lost
+  frame). ``gaze_confidence`` (F, 2) in [0, 1], 0 where NaN. Both are None in tracks written before gaze was
+  estimated (such files load without them).
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ def columns(k_exp: int) -> dict:
             "confidence": ((), np.float32), "quaternion": ((4,), np.float64), "rotation_deg": ((3,), np.float64),
             "translation": ((3,), np.float64), "expression": ((int(k_exp),), np.float32),
             "landmarks": ((68, 2), np.float32), "n_semantic": ((), np.int32), "n_silhouette": ((), np.int32),
-            "n_interest": ((), np.int32)}
+            "n_interest": ((), np.int32), "gaze": ((2, 2), np.float32), "gaze_confidence": ((2,), np.float32)}
 
 
 def faces_warning(meta) -> str | None:
@@ -90,6 +95,8 @@ class Track:
     n_semantic: np.ndarray | None = None  # (F,) int32 correspondences kept per kind
     n_silhouette: np.ndarray | None = None
     n_interest: np.ndarray | None = None
+    gaze: np.ndarray | None = None  # (F, 2, 2) float32 [yaw, pitch] rad per eye [left, right]; None in older tracks
+    gaze_confidence: np.ndarray | None = None  # (F, 2) float32 in [0, 1]
     model_version: str = ""
     meta: dict = field(default_factory=dict)  # free-form, JSON-serialisable (settings, timings)
 
@@ -173,6 +180,10 @@ class Track:
             "frame": (n,), "time": (n,), "status": (n,), "confidence": (n,), "quaternion": (n, 4),
             "rotation_deg": (n, 3), "translation": (n, 3), "landmarks": (n, 68, 2),
         }
+        if (self.gaze is None) != (self.gaze_confidence is None):
+            raise TrackFileError(f"{path}: 'gaze' and 'gaze_confidence' must be given together")
+        if self.gaze is not None:
+            shapes.update({"gaze": (n, 2, 2), "gaze_confidence": (n, 2)})
         for name in ("frame", *shapes, "expression", "identity", "n_semantic", "n_silhouette", "n_interest"):
             arr = getattr(self, name)
             if arr is None and name.startswith("n_"):
@@ -221,6 +232,11 @@ class Track:
         finite_range("expression", MAX_COEFFICIENT)
         finite_range("identity", MAX_COEFFICIENT, allow_nan=False)
         finite_range("landmarks", 1e7)
+        if self.gaze is not None:
+            finite_range("gaze", np.pi)
+            finite_range("gaze_confidence", 1.0, allow_nan=False)
+            if n and np.asarray(self.gaze_confidence).min() < 0:
+                raise TrackFileError(f"{path}: 'gaze_confidence' must lie within 0..1")
 
     def save(self, path: str | Path) -> Path:
         """Write ``path`` (.npz, compressed). Returns the path."""
@@ -293,6 +309,10 @@ class Track:
                 "expression": clean(self.expression[i]),
                 "landmarks": [lm[j:j + 2] for j in range(0, len(lm), 2)],
             })
+            if self.gaze is not None:
+                g = clean(self.gaze[i])
+                frames[-1]["gaze"] = [g[0:2], g[2:4]]
+                frames[-1]["gaze_confidence"] = clean(self.gaze_confidence[i])
         return {
             "video": self.video, "fps": self.fps, "width": self.width, "height": self.height,
             "focal_px": self.focal_px, "expression_names": list(self.expression_names),
