@@ -21,7 +21,10 @@ Per eye, after the frame's reported pose and landmarks are known (``Tracker.proc
    grid of yaw/pitch (``GRID_DEG``), then a finer one around its best (``REFINE_DEG``), then a parabolic step
    on each axis; a weak prior (``PITCH_PRIOR``) prefers the level gaze where the lids cover both the top and the
    bottom of the iris and so leave its height undetermined. Only visible pixels enter, so a lid covering part of the iris removes pixels, not evidence
-   about where the visible limbus is. The correlation at the optimum is the **confidence**; below
+   about where the visible limbus is. The lid margins, lashes and their shadow are dark whatever the gaze: two
+   bands along the upper and the lower lid line (decaying over ``LID_BAND_PX``) and a constant are regressed out
+   of the darkness and of each predicted iris before they are correlated, so that a dark lash line does not
+   read as an iris under it. The correlation at the optimum is the **confidence**; below
    ``MIN_CONFIDENCE`` the eye is flagged.
 
 Angles (radians), gaze ``g`` in the head frame: ``yaw = atan2(g_x, g_z)`` (> 0 towards the face's own left, +x),
@@ -43,6 +46,7 @@ EYE_ROWS = ((42, 43, 44, 45, 46, 47), (36, 37, 38, 39, 40, 41))
 PATCH_EYE_PX = 16.0  # corner-to-corner distance in the resampled patch
 PATCH_SIZE = (24, 16)  # patch width, height (pixels)
 MASK_ERODE_PX = 1  # patch pixels taken off the lid polygon's edge (lid margins, lash lines)
+LID_BAND_PX = 0.75  # patch pixels: the decay of the lid bands, darkness along the lid lines (lashes, lid shadow)
 GLINT_PX = 1  # radius (patch pixels) of the bright spots filled in the darkness image
 MIN_EYE_PX = 6.0  # an eye narrower than this in the picture (pixels) is not measured
 MIN_OPEN = 0.12  # lid gap over eye width below which an eye counts as closed
@@ -62,7 +66,7 @@ GRID_DEG = (np.arange(-45.0, 45.1, 7.5), np.arange(-30.0, 30.1, 7.5))  # coarse 
 REFINE_DEG = np.arange(-6.0, 6.1, 2.0)  # finer steps about the coarse optimum, each axis
 #: a weak preference for the level gaze: this much correlation is given up per (20 deg of pitch) squared. Lids that
 #: cover the top and the bottom of the iris leave its height undetermined; it decides only there
-PITCH_PRIOR = 0.02
+PITCH_PRIOR = 0.03
 MIN_CONFIDENCE = 0.3  # below this correlation of predicted iris and darkness the eye is flagged
 
 _ERODE = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
@@ -71,8 +75,9 @@ _COS_IRIS = float(np.cos(IRIS_HALF_ANGLE))
 
 
 def directions(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """(..., 3) unit gaze directions, head frame, of ``yaw``/``pitch`` radians (module docstring signs)."""
-    yaw, pitch = np.broadcast_arrays(np.asarray(yaw, float), np.asarray(pitch, float))
+    """(..., 3) unit gaze directions, head frame, of ``yaw``/``pitch`` radians (arrays of one shape; module
+    docstring signs)."""
+    yaw, pitch = np.asarray(yaw, float), np.asarray(pitch, float)  # the same shape
     cp = np.cos(pitch)
     out = np.empty(yaw.shape + (3,))
     out[..., 0], out[..., 1], out[..., 2] = cp * np.sin(yaw), -np.sin(pitch), cp * np.cos(yaw)
@@ -92,8 +97,9 @@ def opening(lids: np.ndarray) -> float:
 
 
 def eye_pixels(gray: np.ndarray, lids: np.ndarray):
-    """The visible eye pixels of one eye: ``(uv (N, 2) px image frame, darkness (N,))`` (steps 1-2 of the module
-    docstring), or None when the eye is closed, too small or uniform. ``lids`` (6, 2) px, dlib order (corner, two
+    """The visible eye pixels of one eye: ``(uv (N, 2) px image frame, darkness (N,), lid bands (N, 2))`` (steps
+    1-2 of the module docstring; the bands: ``exp(-d / LID_BAND_PX)``, d the height in patch pixels above the
+    upper and below the lower lid line in the pixel's column), or None when the eye is closed, too small or uniform. ``lids`` (6, 2) px, dlib order (corner, two
     upper, corner, two lower)."""
     p = np.asarray(lids, np.float64)
     if not np.isfinite(p).all():
@@ -127,8 +133,15 @@ def eye_pixels(gray: np.ndarray, lids: np.ndarray):
         return None
     D = cv2.morphologyEx(np.clip(float(hi) - patch.astype(np.float32), 0.0, None), cv2.MORPH_CLOSE, _GLINT)
     # the patch transform is s times a rotation: its inverse is its transpose over s squared
-    uv = (np.column_stack([xs, ys]).astype(np.float64) - A[:, 2]) @ (A[:, :2] / (s * s))
-    return uv, D[ys, xs].astype(np.float64)
+    xy = np.column_stack([xs, ys]).astype(np.float64)
+    uv = (xy - A[:, 2]) @ (A[:, :2] / (s * s))
+    # the lid lines' height at each pixel's column (upper: corner, 37/38 or 43/44, corner; lower: the others)
+    up = q[[0, 1, 2, 3]]
+    lo = q[[0, 5, 4, 3]]
+    d_up = xy[:, 1] - np.interp(xy[:, 0], up[:, 0], up[:, 1])
+    d_lo = np.interp(xy[:, 0], lo[:, 0], lo[:, 1]) - xy[:, 1]
+    lids = np.exp(-np.abs(np.column_stack([d_up, d_lo])) / LID_BAND_PX)
+    return uv, D[ys, xs].astype(np.float64), lids
 
 
 def pixel_directions(uv: np.ndarray, centre: np.ndarray, radius: float, R: np.ndarray, T: np.ndarray,
@@ -148,9 +161,10 @@ def pixel_directions(uv: np.ndarray, centre: np.ndarray, radius: float, R: np.nd
     return u / np.linalg.norm(u, axis=1, keepdims=True), hit
 
 
-def _scores(u: np.ndarray, Dc: np.ndarray, yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+def _scores(u: np.ndarray, Dc: np.ndarray, yaw: np.ndarray, pitch: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """Pearson correlation of the soft iris cap of each gaze (``yaw`` x ``pitch`` grid) with the centred darkness
-    ``Dc`` over the pixel directions ``u``, less the pitch prior; shape (len(yaw), len(pitch))."""
+    ``Dc`` over the pixel directions ``u``, both orthogonal to the orthonormal columns ``Q`` (N, k), less the
+    pitch prior; shape (len(yaw), len(pitch))."""
     Y, P = np.meshgrid(yaw, pitch, indexing="ij")
     g = directions(Y.ravel(), P.ravel())  # (M, 3)
     pred = u @ g.T
@@ -158,7 +172,7 @@ def _scores(u: np.ndarray, Dc: np.ndarray, yaw: np.ndarray, pitch: np.ndarray) -
     pred *= 1.0 / EDGE_COS
     np.minimum(pred, 1.0, out=pred)
     np.maximum(pred, 0.0, out=pred)  # (N, M): 0 outside the cap, 1 inside, linear across its edge
-    pc = pred - pred.mean(axis=0)
+    pc = pred - Q @ (Q.T @ pred)
     num = Dc @ pc
     den = np.sqrt((pc * pc).sum(axis=0) * float(Dc @ Dc)) + 1e-12
     return (num / den).reshape(Y.shape) - PITCH_PRIOR * (P / np.radians(20.0)) ** 2
@@ -169,21 +183,25 @@ def _parabola(a: float, b: float, c: float) -> float:
     return 0.0 if d >= 0 else float(np.clip(0.5 * (a - c) / d, -0.5, 0.5))
 
 
-def fit_gaze(u: np.ndarray, darkness: np.ndarray) -> tuple[np.ndarray, float]:
+def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """``([yaw, pitch] radians, confidence)`` of the gaze whose predicted iris best matches ``darkness`` (N,) at
-    the pixel directions ``u`` (N, 3) (step 4 of the module docstring); NaN angles and 0 when flagged."""
+    the pixel directions ``u`` (N, 3) (step 4 of the module docstring), both taken orthogonal to the columns of
+    ``nuisance`` (N, k) (darkness that does not move with the gaze: the lid bands); NaN angles and 0 when
+    flagged."""
     nan = np.full(2, np.nan)
     if len(u) < MIN_PIXELS:
         return nan, 0.0
-    Dc = darkness - darkness.mean()
-    if not float(Dc @ Dc) > 0:
+    B = np.ones((len(u), 1)) if nuisance is None else np.column_stack([np.ones(len(u)), nuisance])
+    Q = np.linalg.qr(B)[0]
+    Dc = darkness - Q @ (Q.T @ darkness)
+    if not float(Dc @ Dc) > 1e-9 * float(darkness @ darkness):
         return nan, 0.0
     gy, gp = np.radians(GRID_DEG[0]), np.radians(GRID_DEG[1])
-    s = _scores(u, Dc, gy, gp)
+    s = _scores(u, Dc, gy, gp, Q)
     i, j = np.unravel_index(int(np.argmax(s)), s.shape)
     step = np.radians(REFINE_DEG)
     fy, fp = gy[i] + step, gp[j] + step
-    s = _scores(u, Dc, fy, fp)
+    s = _scores(u, Dc, fy, fp, Q)
     i, j = np.unravel_index(int(np.argmax(s)), s.shape)
     best = float(s[i, j])
     if not best >= MIN_CONFIDENCE:
@@ -242,7 +260,7 @@ class GazeStage:
                 continue
             centre = self.centres[e] + (0.0 if shift is None else np.asarray(shift[e], float))
             u, hit = pixel_directions(px[0], centre, self.radii[e], R, T, camera)
-            a, c = fit_gaze(u, px[1][hit])
+            a, c = fit_gaze(u, px[1][hit], px[2][hit])
             if c > 0:
                 out[e], conf[e] = a, min(c, 1.0)
                 irises[e] = camera.project_head(R, T, (centre + self.radii[e] * directions(*a))[None])[0]
