@@ -17,7 +17,10 @@ the neutral pose: with ``R = R_n @ R_rel`` (both head -> camera, ``R_n`` from th
 
 Eyeball rotation FAPs 23-26 (yaw_l, yaw_r, pitch_l, pitch_r eyeball, AU = 1e-5 rad) are the track's ``gaze``
 (``facecore.track.gaze``: per eye the eyeball's yaw, > 0 towards the face's own left, and pitch, > 0 down, in the
-head frame; 0 = along the face's forward axis, the MPEG-4 neutral gaze, not the gaze of the neutral frames). An
+head frame) relative to the eye's gaze on the neutral frames (its median there), as the head rotation is relative
+to the neutral pose: the MPEG-4 neutral face looks along its forward axis (mpeg4_facts §1.1), and where the
+tracker puts that axis for a real eye (the model's eyeball centre against the performer's lids, a lash line
+darkening the top of the eye) differs from performer to performer by a constant. An
 eye the tracker did not measure in a frame (closed, too small, confidence 0) or a frame it does not trust gets
 the value interpolated from the eye's measured neighbours, as an untrusted frame below; an eye's two FAPs are
 present (masked in) when the track has gaze and that eye was measured in at least one frame, absent in a track
@@ -93,10 +96,11 @@ EYEBALL_FAPS = (23, 24, 25, 26)
 _GAZE_INDEX = ((0, 0), (1, 0), (0, 1), (1, 1))
 
 
-def eyeball_au(track, trusted: np.ndarray) -> tuple[list, np.ndarray]:
-    """The eyeball FAPs of ``track.gaze`` (radians): ``(numbers, values (F, n))`` in AU (1e-5 rad), NaN where the
-    eye was not measured (confidence 0) or ``trusted`` (F,) is False; a FAP whose eye was never measured (or a
-    track without gaze) is left out."""
+def eyeball_au(track, trusted: np.ndarray, neutral_rows=None) -> tuple[list, np.ndarray]:
+    """The eyeball FAPs of ``track.gaze`` (radians): ``(numbers, values (F, n))`` in AU (1e-5 rad), relative to
+    each angle's median over the measured ``neutral_rows`` (row indices; all measured rows when none of them is
+    measured or None), NaN where the eye was not measured (confidence 0) or ``trusted`` (F,) is False; a FAP
+    whose eye was never measured (or a track without gaze) is left out."""
     gaze = getattr(track, "gaze", None)
     if gaze is None:
         return [], np.zeros((track.n_frames, 0))
@@ -105,7 +109,13 @@ def eyeball_au(track, trusted: np.ndarray) -> tuple[list, np.ndarray]:
     out = np.full((len(g), len(EYEBALL_FAPS)), np.nan)
     for j, (e, a) in enumerate(_GAZE_INDEX):
         ok = trusted & (c[:, e] > 0) & np.isfinite(g[:, e, a])
-        out[ok, j] = g[ok, e, a] / table.AU_RAD
+        if not ok.any():
+            continue
+        rest = np.zeros(len(g), bool)
+        if neutral_rows is not None:
+            rest[np.asarray(neutral_rows, int)] = True
+        ref = float(np.median(g[ok & rest, e, a] if (ok & rest).any() else g[ok, e, a]))
+        out[ok, j] = (g[ok, e, a] - ref) / table.AU_RAD
     keep = np.isfinite(out).any(axis=0)
     return [n for n, k in zip(EYEBALL_FAPS, keep) if k], out[:, keep]
 
@@ -211,7 +221,7 @@ def estimate(track, model=None, fdt=None, options: EstimateOptions | None = None
     rot[~trusted] = np.nan
     allcols = cols + [n - 1 for n in table.HEAD_ROTATION]
     raw = np.concatenate([sol, rot], axis=1)
-    eye_faps, eyes = eyeball_au(track, trusted)
+    eye_faps, eyes = eyeball_au(track, trusted, neutral.frames)
     allcols += [n - 1 for n in eye_faps]
     raw = np.concatenate([raw, eyes], axis=1)
     settings = options.smooth or ffilter.SmoothSettings(enabled=False)
