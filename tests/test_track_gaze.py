@@ -164,3 +164,32 @@ def test_rendered_gaze(gaze_run):
     r_look = float(np.corrcoef(look[open_], gaze[open_, 0])[0, 1])
     print(f"FAP 23 (yaw_l_eyeball) r {r_fap:.2f}; eyeLookOutLeft - eyeLookInLeft vs true yaw r {r_look:.2f}")
     assert r_fap > 0.9 and r_look > 0.85
+
+
+def test_eyeball_faps_are_relative_to_the_resting_gaze():
+    """FAPs 23-26 (AU) from a track's gaze: each angle less its median over the named rows (all measured rows
+    when none is named), NaN where the eye was not measured or the frame is not trusted; an eye never measured
+    gives no FAPs."""
+    from types import SimpleNamespace
+
+    from facecore.fap.estimate import eyeball_au
+
+    F = 9
+    g = np.zeros((F, 2, 2))
+    g[:, 0, 0] = 0.1 + 0.05 * np.arange(F)  # left yaw: a rest of 0.1 rad plus a sweep
+    g[:, 0, 1] = -0.2  # left pitch: constant
+    c = np.zeros((F, 2))
+    c[:, 0] = 0.9
+    c[4, 0] = 0.0  # not measured there
+    g[:, 1] = np.nan  # the right eye is never measured
+    track = SimpleNamespace(gaze=g, gaze_confidence=c, n_frames=F)
+    trusted = np.ones(F, bool)
+    trusted[7] = False
+    faps, v = eyeball_au(track, trusted, neutral_rows=[0, 1])
+    assert faps == [23, 25]
+    ok = np.array([i not in (4, 7) for i in range(F)])
+    assert np.isnan(v[~ok]).all()
+    assert np.allclose(v[ok, 0], (g[ok, 0, 0] - 0.125) / 1e-5) and np.allclose(v[ok, 1], 0.0)
+    _, v_all = eyeball_au(track, trusted)
+    assert np.isclose(np.nanmedian(v_all[:, 0]), 0.0)
+    assert eyeball_au(SimpleNamespace(gaze=None, gaze_confidence=None, n_frames=F), trusted)[0] == []

@@ -17,10 +17,13 @@ the neutral pose: with ``R = R_n @ R_rel`` (both head -> camera, ``R_n`` from th
 
 Eyeball rotation FAPs 23-26 (yaw_l, yaw_r, pitch_l, pitch_r eyeball, AU = 1e-5 rad) are the track's ``gaze``
 (``facecore.track.gaze``: per eye the eyeball's yaw, > 0 towards the face's own left, and pitch, > 0 down, in the
-head frame) relative to the eye's gaze on the neutral frames (its median there), as the head rotation is relative
-to the neutral pose: the MPEG-4 neutral face looks along its forward axis (mpeg4_facts §1.1), and where the
-tracker puts that axis for a real eye (the model's eyeball centre against the performer's lids, a lash line
-darkening the top of the eye) differs from performer to performer by a constant. An
+head frame) relative to the eye's resting gaze, as the head rotation is relative to the neutral pose: the MPEG-4
+neutral face looks along its forward axis (mpeg4_facts §1.1), and where the tracker puts that axis for a real eye
+(the model's eyeball centre against the performer's lids, a lash line darkening the top of the eye) differs from
+performer to performer by a constant. The resting gaze is each angle's median over the frames the neutral names:
+for the default "rest" neutral, every trusted frame with the eye measured (the resting face is each unit's median,
+assuming a unit is active less than half of the time; so the gaze: the eyes look away from rest less than half of
+the time), for "first", "auto" or a range, the neutral's frames (the performer is neutral there). An
 eye the tracker did not measure in a frame (closed, too small, confidence 0) or a frame it does not trust gets
 the value interpolated from the eye's measured neighbours, as an untrusted frame below; an eye's two FAPs are
 present (masked in) when the track has gaze and that eye was measured in at least one frame, absent in a track
@@ -221,7 +224,7 @@ def estimate(track, model=None, fdt=None, options: EstimateOptions | None = None
     rot[~trusted] = np.nan
     allcols = cols + [n - 1 for n in table.HEAD_ROTATION]
     raw = np.concatenate([sol, rot], axis=1)
-    eye_faps, eyes = eyeball_au(track, trusted, neutral.frames)
+    eye_faps, eyes = eyeball_au(track, trusted, None if neutral.method == "rest" else neutral.frames)
     allcols += [n - 1 for n in eye_faps]
     raw = np.concatenate([raw, eyes], axis=1)
     settings = options.smooth or ffilter.SmoothSettings(enabled=False)
