@@ -282,8 +282,9 @@ def test_real_clip_resting_frames_give_the_rest_face(bpy_clean, avatar, model, c
 @pytest.mark.xfail(strict=True, reason="wide-open mouths: the FDT's open_jaw drops the chin straight down while the "
                    "tracked jaw swings down and back (carphone frame 108: 2.1 moves 9 mm back); the FAP fit makes up "
                    "for it with the inner lower lip 6 mm below the tracked one (2.3 -21.1 vs -14.7 mm, 8.2 -12.7 vs "
-                   "-14.4), and the lower lip between them is squeezed to 9 % (frames 60, 108-116 of 120). An "
-                   "open_jaw field that takes 2.1 along the jaw's arc (the model's jawOpen path) makes every mix "
+                   "-14.4), and the lower lip between them is squeezed to 9 % (frames 58-62, 108-116 of 120; the "
+                   "compressed triangles lie on the outer lower lip by 8.2/8.7 and below it; the jaw-relative key "
+                   "basis changes no mix's geometry). An open_jaw field that takes 2.1 along the jaw's arc (the model's jawOpen path) makes every mix "
                    "whole but lowers the fidelity benchmark's jawOpen slopes and cap12 smile r, also with the ARKit "
                    "table rebuilt from that FDT")
 def test_real_clip_mixes_every_frame_whole(bpy_clean, avatar, check, carphone_clip):
