@@ -244,7 +244,6 @@ class Tracker:
         self.prev_surf = SurfacePoints.concat([])
         self.low_count = 0
         self.keyframes.clear()
-        self._jaw_points = None
 
     @property
     def initialised_once(self) -> bool:
@@ -336,7 +335,7 @@ class Tracker:
         return out
 
     _STATE = ("tracking", "R", "T", "R_prev", "T_prev", "a_exp", "prev_gray", "prev_pts", "prev_surf",
-              "low_count", "_jaw_points")
+              "low_count")
 
     def _try_recover(self, gray, index, time, timings, tracked: FrameResult) -> FrameResult:
         """On a low-confidence frame, re-initialise from a fresh detection and keep whichever is better."""
@@ -395,7 +394,6 @@ class Tracker:
 
     # ------------------------------------------------------------------ initialisation
     def _initialise(self, gray, index, time, timings, boxes=None) -> FrameResult:
-        self._jaw_points = None
         t = _time.perf_counter()
         if boxes is None:
             boxes = self.detector(gray)
@@ -532,11 +530,10 @@ class Tracker:
         if inside.mean() < 0.6:
             self._reset_tracking()
             return self._lost(index, time, timings)
-        # 4. silhouette (mesh map at the initial pose); the jaw landmarks take their 3D points from its contour
+        # 4. silhouette (mesh map at the initial pose)
         t = _time.perf_counter()
         sil = None
         mm = render(V, self.model.triangles, R0, T0, self.camera, scale=MESHMAP_SCALE, crop=True)
-        self._jaw_points = pts.subset(np.arange(17))
         if cfg.use_silhouette:
             sm = match_silhouette(gray, mm, self.model, step_px=SILHOUETTE_STEP_PX,
                                   search_px=2.0 * self._unit(T0))
