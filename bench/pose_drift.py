@@ -2,7 +2,7 @@
 
 A diagnostic command (not a ``bench/run.py`` module; needs the cached peers and tracks of ``bench/fidelity.py``)::
 
-    .venv/bin/python bench/pose_drift.py [--clips cap12,cap13,carphone] [--segment 100]
+    .venv/bin/python bench/pose_drift.py [--clips cap12,cap13,carphone] [--segment 100] [--track CLIP=TRACK.npz]
 
 Per clip, on the frames facecore, MediaPipe and dlib + PnP all trust, the residual of each tracker after its own
 constant offset to MediaPipe (:func:`residual`: the small rotation ``H_mp^T H Q`` as a rotation vector in degrees,
@@ -25,7 +25,10 @@ components about the head's x, y, z = pitch, yaw, roll) and the figures that tel
   with another camera would not in the same amount);
 * **view scaling** (:func:`rescale_view`): the after-offset median when each tracker's rotation is re-expressed as
   if its camera saw the face along a ray whose angle to the axis is scaled by ``k`` (k = 1: as tracked; k = 0:
-  relative to the line of sight). A diagnostic sweep over k, never a correction: k is not known from the clip.
+  relative to the line of sight). A diagnostic sweep over k, never a correction: k is not known from the clip;
+* **MediaPipe against its own points** (:func:`pnp_on_mediapipe_points`): a pinhole PnP of MediaPipe's 2D
+  landmarks at the peers' focal length, held against MediaPipe's matrix: a residual it shares with facecore and
+  dlib + PnP lies between MediaPipe's matrix and a perspective pose, not in the 68-point landmarks.
 
 Peers are measured against, never fitted to: the regressions only say how much of a residual a cause can
 explain. Angles in degrees. Exit status 2 for a bad clip name or missing peers.
@@ -48,6 +51,10 @@ REINIT_WINDOW = 15
 YAW_BINS = (0.0, 5.0, 10.0, 15.0, 25.0, 90.0)
 RIGID_POINTS = (36, 39, 42, 45, 27, 28, 29, 30, 31, 32, 33, 34, 35)
 VIEW_SCALES = (0.0, 0.5, 0.8, 1.0, 1.3)
+#: MediaPipe mesh vertices at dlib's rigid points (eye corners, nose bridge, tip and base): the nearest vertices by
+#: the points' definitions, for a PnP of MediaPipe's own 2D landmarks on the peers' generic 68-point face
+MP_AT_DLIB = {36: 33, 39: 133, 42: 362, 45: 263, 27: 168, 28: 6, 29: 197, 30: 4, 31: 98, 32: 97, 33: 2, 34: 326,
+              35: 327}
 RIDGE = 0.1  # ridge weight per frame, on standardised regressors
 R2_BLOCK = 50  # frames per block of the two-fold held-out regression
 MIN_REGRESSOR_STD = 1e-3  # regressors nearly constant on a training fold are dropped
@@ -141,17 +148,43 @@ def binned_median(x: np.ndarray, key: np.ndarray, edges) -> list:
     return out
 
 
+def pnp_on_mediapipe_points(pe: dict, fr: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame ``ok``: cv2.solvePnP (SQPNP, then ITERATIVE) of MediaPipe's own 2D landmarks at ``MP_AT_DLIB`` on
+    the peers' generic 3D face (``face68_mm``) with the peers' pinhole (``focal_px``, image centre): ``(H (F, 3, 3)
+    in ``pnp_H``'s frame, T (F, 3) mm)``; identity / (0, 0, 1) elsewhere. What a perspective pose of MediaPipe's
+    landmarks gives, to hold against MediaPipe's transformation matrix."""
+    import cv2
+
+    obj = np.asarray(pe["face68_mm"], dtype=np.float64)[list(MP_AT_DLIB)]
+    f = float(pe["focal_px"])
+    W, H = int(pe["width"]), int(pe["height"])
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+    lm = np.ascontiguousarray(np.asarray(pe["mp_landmarks"], dtype=np.float64)[fr][:, list(MP_AT_DLIB.values())])
+    Hs = np.tile(np.eye(3), (len(fr), 1, 1))
+    Ts = np.tile([0.0, 0.0, 1.0], (len(fr), 1))
+    # pnp_H = L @ pnp_R with one constant L (the runner's change of frame), read off a dlib frame
+    dl = np.flatnonzero(pe["dlib_ok"][fr].astype(bool) & np.isfinite(pe["pnp_H"][fr]).all(axis=(1, 2)))
+    L = pe["pnp_H"][fr][dl[0]] @ np.linalg.inv(pe["pnp_R"][fr][dl[0]]) if len(dl) else fidelity.C_FLIP
+    for i in np.flatnonzero(ok):
+        _, rv, tv = cv2.solvePnP(obj, lm[i], K, None, flags=cv2.SOLVEPNP_SQPNP)
+        _, rv, tv = cv2.solvePnP(obj, lm[i], K, None, rv, tv, True, flags=cv2.SOLVEPNP_ITERATIVE)
+        Hs[i] = L @ cv2.Rodrigues(rv)[0]
+        Ts[i] = tv.ravel()
+    return Hs, Ts
+
+
 def _fmt3(v) -> str:
     return "/".join(f"{x:+.2f}" for x in v)
 
 
-def analyse(name: str, segment: int = 100) -> list[str]:
-    """The report lines of one clip (see the module docstring)."""
-    from facecore.track.trackfile import STATUS_CODES
+def analyse(name: str, segment: int = 100, track_path: str | None = None) -> list[str]:
+    """The report lines of one clip (see the module docstring); ``track_path``: a TRACK.npz instead of tracking
+    with the current facecore (``fidelity.track_clip``)."""
+    from facecore.track.trackfile import STATUS_CODES, Track
 
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
-    tr = fidelity.track_clip(path)
+    tr = Track.load(track_path) if track_path else fidelity.track_clip(path)
     fr = np.asarray(tr.frame, dtype=np.int64)
     mp_ok = pe["mp_ok"][fr].astype(bool)
     H_mp = fidelity.orthonormal(np.where(mp_ok[:, None, None], pe["mp_matrix"][fr][:, :3, :3], np.eye(3)))
@@ -234,6 +267,18 @@ def analyse(name: str, segment: int = 100) -> list[str]:
         ad = fidelity.pose_agreement(H_mp[ok], rescale_view(H_dl, Tdl, k)[ok])["after_deg"]
         sweep.append(f"k {k:.1f}: {af:.2f} / {ad:.2f}")
     L.append("  after offset with the view ray's angle scaled by k (fc / dlib; diagnostic): " + ", ".join(sweep))
+
+    # MediaPipe's matrix against a perspective pose of MediaPipe's own 2D landmarks
+    H_mq, T_mq = pnp_on_mediapipe_points(pe, fr, ok)
+    v_mq = residual(H_mp, H_mq, ok)
+    va_mq = view_angles(T_mq)
+    am = [fidelity.pose_agreement(H_mp[ok], rescale_view(H_mq, T_mq, k)[ok])["after_deg"] for k in (1.0, 0.5)]
+    L.append(f"  PnP on MediaPipe's own 2D points vs its matrix: after offset {am[0]:.2f} (k 0.5: {am[1]:.2f}); "
+             f"r(residual yaw, view x) {fidelity.pearson(v_mq[ok, 1], va_mq[ok, 0]):+.2f}, r(residual pitch, view y) "
+             f"{fidelity.pearson(v_mq[ok, 0], va_mq[ok, 1]):+.2f}; r with fc's residual p/y "
+             f"{fidelity.pearson(v_mq[ok, 0], v_fc[ok, 0]):+.2f}/{fidelity.pearson(v_mq[ok, 1], v_fc[ok, 1]):+.2f} "
+             f"(dlib+PnP's with fc's {fidelity.pearson(v_dl[ok, 0], v_fc[ok, 0]):+.2f}/"
+             f"{fidelity.pearson(v_dl[ok, 1], v_fc[ok, 1]):+.2f})")
     return L
 
 
@@ -241,10 +286,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", default=",".join(fidelity.CLIPS))
     ap.add_argument("--segment", type=int, default=100, help="frames per segment of the segment table")
+    ap.add_argument("--track", action="append", default=[], metavar="CLIP=TRACK.npz",
+                    help="use this track for CLIP instead of tracking with the current facecore (repeatable)")
     args = ap.parse_args(argv)
+    tracks = dict(t.split("=", 1) for t in args.track if "=" in t)
     for name in [c for c in args.clips.split(",") if c]:
         try:
-            lines = analyse(name, args.segment)
+            lines = analyse(name, args.segment, tracks.get(name))
         except (RuntimeError, ValueError, OSError) as e:
             print(f"pose_drift: {e}", file=sys.stderr)
             return 2

@@ -87,3 +87,25 @@ def test_box_and_binned_median():
     assert b[0] == 0.5 and b[-1] == 8.5
     bins = pose_drift.binned_median(np.array([1.0, 2.0, 3.0, 10.0]), np.array([1.0, 2.0, 7.0, 30.0]), (0, 5, 10, 20))
     assert bins == [(0, 5, 2, 1.5), (5, 10, 1, 3.0), (10, 20, 0, bins[2][3])] and np.isnan(bins[2][3])
+
+
+def test_pnp_on_mediapipe_points_recovers_a_known_pose():
+    """A generic face projected at a known pose into MediaPipe's landmark slots: the PnP gives that pose back, in
+    the frame of the runner's ``pnp_H`` (read off a dlib frame: here ``pnp_H = C pnp_R``)."""
+    rng = np.random.default_rng(6)
+    X68 = rng.normal(scale=30.0, size=(68, 3))
+    W, H, f = 400, 300, 350.0
+    F = 4
+    Rs = np.stack([_axis_angle([1.0, 0.3 * i, 0.1], 180.0 + 5 * i) for i in range(F)])
+    Ts = np.array([[10.0 * i, -5.0, 500.0 + 20 * i] for i in range(F)])
+    mp = np.zeros((F, 478, 2))
+    for i in range(F):
+        Xc = X68 @ Rs[i].T + Ts[i]
+        uv = f * Xc[:, :2] / Xc[:, 2:] + [(W - 1) / 2, (H - 1) / 2]
+        for d, m in pose_drift.MP_AT_DLIB.items():
+            mp[i, m] = uv[d]
+    pe = {"face68_mm": X68, "focal_px": f, "width": W, "height": H, "mp_landmarks": mp,
+          "dlib_ok": np.ones(F, bool), "pnp_R": Rs, "pnp_H": fidelity.C_FLIP @ Rs}
+    Hs, T = pose_drift.pnp_on_mediapipe_points(pe, np.arange(F), np.ones(F, bool))
+    np.testing.assert_allclose(Hs, fidelity.C_FLIP @ Rs, atol=1e-6)
+    np.testing.assert_allclose(T, Ts, atol=1e-4)
