@@ -93,7 +93,7 @@ def opening(lids: np.ndarray) -> float:
     if not (np.isfinite(p).all() and width > 0):
         return float("nan")
     n = np.array([-axis[1], axis[0]]) / width
-    return float(np.mean([(p[5] - p[1]) @ n, (p[4] - p[2]) @ n])) / width
+    return 0.5 * float((p[5] - p[1] + p[4] - p[2]) @ n) / width
 
 
 def eye_pixels(gray: np.ndarray, lids: np.ndarray):
@@ -161,21 +161,32 @@ def pixel_directions(uv: np.ndarray, centre: np.ndarray, radius: float, R: np.nd
     return u / np.linalg.norm(u, axis=1, keepdims=True), hit
 
 
-def _scores(u: np.ndarray, Dc: np.ndarray, yaw: np.ndarray, pitch: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Pearson correlation of the soft iris cap of each gaze (``yaw`` x ``pitch`` grid) with the centred darkness
-    ``Dc`` over the pixel directions ``u``, both orthogonal to the orthonormal columns ``Q`` (N, k), less the
-    pitch prior; shape (len(yaw), len(pitch))."""
-    Y, P = np.meshgrid(yaw, pitch, indexing="ij")
-    g = directions(Y.ravel(), P.ravel())  # (M, 3)
-    pred = u @ g.T
+def _grid(yaw: np.ndarray, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The gaze directions (3, M) of a ``yaw`` x ``pitch`` grid (radians, yaw-major) and their pitch prior (M,)."""
+    Y, P = np.repeat(yaw, len(pitch)), np.tile(pitch, len(yaw))
+    return directions(Y, P).T.copy(), PITCH_PRIOR * (P / np.radians(20.0)) ** 2
+
+
+def _scores(u: np.ndarray, Dc: np.ndarray, g: np.ndarray, prior: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Pearson correlation of the soft iris cap of each gaze ``g`` (3, M) with the centred darkness ``Dc`` over
+    the pixel directions ``u``, both orthogonal to the orthonormal columns ``Q`` (N, k), less the pitch
+    ``prior`` (M,); shape (M,)."""
+    pred = u @ g
     pred -= _COS_IRIS - 0.5 * EDGE_COS
     pred *= 1.0 / EDGE_COS
     np.minimum(pred, 1.0, out=pred)
     np.maximum(pred, 0.0, out=pred)  # (N, M): 0 outside the cap, 1 inside, linear across its edge
-    pc = pred - Q @ (Q.T @ pred)
-    num = Dc @ pc
-    den = np.sqrt((pc * pc).sum(axis=0) * float(Dc @ Dc)) + 1e-12
-    return (num / den).reshape(Y.shape) - PITCH_PRIOR * (P / np.radians(20.0)) ** 2
+    pred -= Q @ (Q.T @ pred)
+    num = Dc @ pred
+    pred *= pred
+    den = np.sqrt(pred.sum(axis=0) * float(Dc @ Dc)) + 1e-12
+    return num / den - prior
+
+
+_COARSE_YAW, _COARSE_PITCH = np.radians(GRID_DEG[0]), np.radians(GRID_DEG[1])
+_COARSE_SHAPE = (len(_COARSE_YAW), len(_COARSE_PITCH))
+_COARSE = _grid(_COARSE_YAW, _COARSE_PITCH)
+_STEP = np.radians(REFINE_DEG)
 
 
 def _parabola(a: float, b: float, c: float) -> float:
@@ -191,25 +202,39 @@ def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray | None = 
     nan = np.full(2, np.nan)
     if len(u) < MIN_PIXELS:
         return nan, 0.0
-    B = np.ones((len(u), 1)) if nuisance is None else np.column_stack([np.ones(len(u)), nuisance])
-    Q = np.linalg.qr(B)[0]
+    B = np.ones((len(u), 1 if nuisance is None else 1 + nuisance.shape[1]))
+    if nuisance is not None:
+        B[:, 1:] = nuisance
+    # an orthonormal basis of B's columns: B L^-T, L the Cholesky factor of B^T B (a few columns, no QR's overhead)
+    try:
+        Q = B @ np.linalg.inv(np.linalg.cholesky(B.T @ B)).T
+        if not np.allclose(Q.T @ Q, np.eye(B.shape[1]), atol=1e-6):
+            raise np.linalg.LinAlgError
+    except np.linalg.LinAlgError:  # (nearly) dependent columns: a lid band that is flat over the pixels
+        Q = np.linalg.qr(B)[0]
     Dc = darkness - Q @ (Q.T @ darkness)
     if not float(Dc @ Dc) > 1e-9 * float(darkness @ darkness):
         return nan, 0.0
-    gy, gp = np.radians(GRID_DEG[0]), np.radians(GRID_DEG[1])
-    s = _scores(u, Dc, gy, gp, Q)
-    i, j = np.unravel_index(int(np.argmax(s)), s.shape)
-    step = np.radians(REFINE_DEG)
-    fy, fp = gy[i] + step, gp[j] + step
-    s = _scores(u, Dc, fy, fp, Q)
+    s = _scores(u, Dc, *_COARSE, Q)
+    i, j = np.unravel_index(int(np.argmax(s)), _COARSE_SHAPE)
+    fy, fp = _COARSE_YAW[i] + _STEP, _COARSE_PITCH[j] + _STEP
+    s = _scores(u, Dc, *_grid(fy, fp), Q).reshape(len(fy), len(fp))
     i, j = np.unravel_index(int(np.argmax(s)), s.shape)
     best = float(s[i, j])
     if not best >= MIN_CONFIDENCE:
         return nan, 0.0
-    h = float(step[1] - step[0])
+    h = float(_STEP[1] - _STEP[0])
     dy = _parabola(s[i - 1, j], best, s[i + 1, j]) if 0 < i < len(fy) - 1 else 0.0
     dp = _parabola(s[i, j - 1], best, s[i, j + 1]) if 0 < j < len(fp) - 1 else 0.0
     return np.array([fy[i] + h * dy, fp[j] + h * dp]), best
+
+
+def _percentile(values, q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation) of a short sequence, without its overhead."""
+    v = np.sort(np.fromiter(values, float))
+    x = 0.01 * q * (len(v) - 1)
+    k = min(int(x), len(v) - 2) if len(v) > 1 else 0
+    return float(v[k] + (x - k) * (v[k + 1] - v[k])) if len(v) > 1 else float(v[0])
 
 
 class GazeStage:
@@ -232,7 +257,7 @@ class GazeStage:
             return True
         h = self.openings[e]
         h.append(o)
-        return len(h) >= 5 and o < CLOSED_FRACTION * float(np.percentile(h, OPEN_PERCENTILE))
+        return len(h) >= 5 and o < CLOSED_FRACTION * _percentile(h, OPEN_PERCENTILE)
 
     def estimate(self, gray: np.ndarray, landmarks: np.ndarray, R: np.ndarray, T: np.ndarray, camera,
                  shift: np.ndarray | None = None,
