@@ -193,3 +193,47 @@ def test_eyeball_faps_are_relative_to_the_resting_gaze():
     _, v_all = eyeball_au(track, trusted)
     assert np.isclose(np.nanmedian(v_all[:, 0]), 0.0)
     assert eyeball_au(SimpleNamespace(gaze=None, gaze_confidence=None, n_frames=F), trusted)[0] == []
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="on the demo clip (Workbench render, eyes fixed in the head) the measured yaw "
+                   "follows the head yaw even when the stage is given the true pose, eyeball centre, lid outline "
+                   "and iris size: the stage's picture of an eye (a uniform dark iris cap between the lids) does "
+                   "not describe this render's low-contrast iris, dark pupil and lid shadows, and no flag catches it")
+def test_demo_clip_gaze_is_ahead_or_flagged():
+    """The demo clip (``facecore demo``'s default input) shows the project's head with its eyes fixed in the head:
+    the true gaze is 0 on every frame. Tracked end to end, each eye's measured yaw and pitch stay near 0 (median
+    and 90th percentile of |angle| over the measured open-eye frames), or the frame is flagged; the open, nearly
+    frontal frames (head yaw within 5 deg) are measured, as they are on the rendered gaze clip."""
+    import json
+
+    from facecore.cli.demo import DEFAULT_CLIP
+    from facecore.track.tracker import Tracker, TrackerConfig
+
+    truth = json.loads(DEFAULT_CLIP.with_suffix(".json").read_text())
+    cap = cv2.VideoCapture(str(DEFAULT_CLIP))
+    images = []
+    while True:
+        ok, im = cap.read()
+        if not ok:
+            break
+        images.append(im)
+    assert len(images) == truth["frames"]
+    tr = Tracker(*truth["size"], config=TrackerConfig(focal_px=truth["focal_px"]))
+    res = [tr.process(im, index=i, time=i / truth["fps"]) for i, im in enumerate(images)]
+    g = np.degrees(np.array([r.gaze for r in res]))
+    head_yaw = np.asarray(truth["rotation_deg"], float)[:, 1]
+    open_ = np.maximum(np.asarray(truth["arkit"]["eyeBlinkLeft"]), np.asarray(truth["arkit"]["eyeBlinkRight"])) < 0.3
+    tracked = np.array([r.status != "lost" for r in res])
+    frontal = open_ & tracked & (np.abs(head_yaw) <= 5.0)
+    assert frontal.sum() >= 5
+    rows = []
+    for e, side in enumerate(("left", "right")):
+        assert np.isfinite(g[frontal, e]).all(), f"{side} eye not measured on open frontal frames"
+        for k, name in enumerate(("yaw", "pitch")):
+            m = open_ & np.isfinite(g[:, e, k])
+            a = np.abs(g[m, e, k])
+            rows.append((side, name, float(np.median(a)), float(np.percentile(a, 90))))
+            print(f"demo clip {side} {name}: measured {m.mean():.2f}, median |angle| {rows[-1][2]:.1f} deg, p90 "
+                  f"{rows[-1][3]:.1f} deg (true 0), r with head yaw {np.corrcoef(g[m, e, k], head_yaw[m])[0, 1]:.2f}")
+    assert all(med < 5.0 and p90 < 10.0 for _, _, med, p90 in rows), rows

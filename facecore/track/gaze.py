@@ -208,7 +208,7 @@ def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray | None = 
     # an orthonormal basis of B's columns: B L^-T, L the Cholesky factor of B^T B (a few columns, no QR's overhead)
     try:
         Q = B @ np.linalg.inv(np.linalg.cholesky(B.T @ B)).T
-        if not np.allclose(Q.T @ Q, np.eye(B.shape[1]), atol=1e-6):
+        if not np.abs(Q.T @ Q - np.eye(B.shape[1])).max() < 1e-6:
             raise np.linalg.LinAlgError
     except np.linalg.LinAlgError:  # (nearly) dependent columns: a lid band that is flat over the pixels
         Q = np.linalg.qr(B)[0]
