@@ -443,14 +443,19 @@ def test_blender_operator_registered_and_polls(bpy_clean):
 
     assert transfer_ops.FACECORE_OT_add_facial_keys in list(
         c for mod in facecore_blender._modules() for c in getattr(mod, "CLASSES", ()))
-    if not hasattr(bpy.types, "FACECORE_OT_add_facial_keys"):
+    registered_here = not hasattr(bpy.types, "FACECORE_OT_add_facial_keys")
+    if registered_here:
         bpy.utils.register_class(transfer_ops.FACECORE_OT_add_facial_keys)
-    assert not bpy.ops.facecore.add_facial_keys.poll()
-    me = bpy.data.meshes.new("m")
-    ob = bpy.data.objects.new("m", me)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    assert bpy.ops.facecore.add_facial_keys.poll()
+    try:
+        assert not bpy.ops.facecore.add_facial_keys.poll()
+        me = bpy.data.meshes.new("m")
+        ob = bpy.data.objects.new("m", me)
+        bpy.context.scene.collection.objects.link(ob)
+        bpy.context.view_layer.objects.active = ob
+        assert bpy.ops.facecore.add_facial_keys.poll()
+    finally:  # leave the add-on unregistered for the add-on tests that register it themselves
+        if registered_here:
+            bpy.utils.unregister_class(transfer_ops.FACECORE_OT_add_facial_keys)
 
 
 def test_cli_from_refuses_bad_heads_in_one_line(tmp_path, repo_root):
