@@ -4,11 +4,15 @@ A diagnostic, from the cached peers (``bench/fidelity.py``)::
 
     .venv/bin/python bench/mouth_chain.py [--clips cap12,cap13]
 
-Tracks each clip with the defaults (``TrackerConfig(debug=True)``: no track cache) and compares, per frame, four
+Tracks each clip with the defaults (``TrackerConfig(debug=True)``: no track cache) and compares, per frame, six
 sets of 68 points: dlib's per-frame detection (the peer), the tracker's own landmark cascade (its semantic
-features, ``FrameResult.debug["semantic"]``), the tracked landmarks (``FrameResult.landmarks``: the fitted model,
-smoothed, with the performer's landmark offsets) and the fitted identity at zero expression projected at the
-tracked pose (what the expression has to move). Frames are split by MediaPipe's smile (mean of mouthSmileLeft/Right):
+features, ``FrameResult.debug["semantic"]``), the frame's fit (the tracking state: the fitted expression at the
+fitted pose, unsmoothed, with the performer's landmark offsets), the fitted expression at the reported pose (the
+reported rotation is the rigid pose from the stable landmarks, ``Tracker._rigid_pose``, smoothed: this row against
+the previous one is what the reported pose alone does to the mouth), the tracked landmarks
+(``FrameResult.landmarks``: the reported, smoothed expression with the lid stage's lids at the reported pose, with
+the offsets) and the fitted identity at zero expression projected at the reported pose (what the expression has
+to move). Frames are split by MediaPipe's smile (mean of mouthSmileLeft/Right):
 "smile" = above its 90th percentile and above ``fidelity.IDLE_MP`` (where a clip smiles in fewer than a tenth of its
 frames, the percentile alone takes in faces at rest), "rest" = below its 30th. Per set it prints the mouth width
 ``|p54 - p48|`` and the corner lift (the corners above the mid-point of the inner lip points 62/66), both in units of
@@ -41,7 +45,7 @@ import fidelity  # noqa: E402
 
 def run_tracker(path: Path):
     """Per frame: (index, confidence, cascade (68, 2) or None, tracked (68, 2), zero-expression model (68, 2),
-    reported head quaternion (4,))."""
+    reported head quaternion (4,), fitted (68, 2), fitted expression at the reported pose (68, 2)); image px."""
     from facecore import video as fvideo
     from facecore.track.deformable import SurfacePoints
     from facecore.track.pose import quat_to_matrix
@@ -59,8 +63,15 @@ def run_tracker(path: Path):
             cascade = np.asarray(sem, float) if sem is not None and len(sem) == 68 else None
             R = quat_to_matrix(r.quaternion)
             zero = tr.camera.project_head(R, r.translation, pts.eval(tr.neutral))
+            if tr.R is None:  # no tracking state (the frame was lost after its result): no fit to show
+                continue
+            # the tracking state is the frame's fit (unsmoothed); the reported landmarks carry the offsets
+            V = tr.model.shape(neutral=tr.neutral, a_exp=tr.a_exp)
+            off = tr.lm_offset if tr.cfg.landmark_offsets else None
+            fitted = tr.camera.project_head(tr.R, tr.T, pts.with_offset(off).eval(V))
+            fit_rep = tr.camera.project_head(R, r.translation, pts.with_offset(off).eval(V))
             out.append((r.index, r.confidence, cascade, np.asarray(r.landmarks, float), zero,
-                        np.asarray(r.quaternion, float)))
+                        np.asarray(r.quaternion, float), fitted, fit_rep))
     return out
 
 
@@ -106,7 +117,8 @@ def chain(name: str) -> str:
     lo = smile < np.percentile(smile, 30)
     dl = pe["dlib_landmarks"][fr].astype(np.float64)
     iod = np.linalg.norm(dl[:, 45] - dl[:, 36], axis=1)
-    sets = {"dlib (peer)": dl, "cascade": np.array([r[2] for r in rows]), "tracked": np.array([r[3] for r in rows]),
+    sets = {"dlib (peer)": dl, "cascade": np.array([r[2] for r in rows]), "fit": np.array([r[6] for r in rows]),
+            "fit, rep. pose": np.array([r[7] for r in rows]), "tracked": np.array([r[3] for r in rows]),
             "zero expression": np.array([r[4] for r in rows])}
     lines = [f"{name}: {len(fr)} frames, MediaPipe smile p90 {np.percentile(smile, 90):.2f} ({hi.sum()} smile, "
              f"{lo.sum()} rest frames); widths and lifts in dlib outer-eye distances",
