@@ -28,6 +28,7 @@ Estimation
     ``fit``         hierarchical fit of one frame: pose given shape, shape given pose, iterated
     ``shape``       shape given pose: the linear system and its robust, progressively rejecting solution
     ``lids``        each eye's opening re-solved from the gap of its own lid landmarks, after the fit
+    ``gaze``        each eyeball's yaw and pitch from the iris between the lids, after the fit (FAPs 23-26)
     ``priors``      per-unit expression priors from what a monocular camera can observe
     ``identity``    identity over several frames (constant memory)
     ``lmoffset``    per-performer landmark offsets, estimated after the identity is fixed
