@@ -93,9 +93,10 @@ def relative_rotation_au(quaternions: np.ndarray, q_neutral: np.ndarray) -> np.n
     return out
 
 
-#: FAPs yaw_l_eyeball, yaw_r_eyeball, pitch_l_eyeball, pitch_r_eyeball and where they sit in a track's gaze
-#: (F, 2, 2) array: (eye: 0 left / 1 right, angle: 0 yaw / 1 pitch)
-EYEBALL_FAPS = (23, 24, 25, 26)
+#: the eyeball FAPs (23-26, numbered by the FAP table) and where they sit in a track's gaze (F, 2, 2) array:
+#: (eye: 0 left / 1 right, angle: 0 yaw / 1 pitch)
+EYEBALL_FAPS = tuple(table.number(n) for n in ("yaw_l_eyeball", "yaw_r_eyeball", "pitch_l_eyeball",
+                                               "pitch_r_eyeball"))
 _GAZE_INDEX = ((0, 0), (1, 0), (0, 1), (1, 1))
 
 

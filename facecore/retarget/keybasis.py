@@ -26,12 +26,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from facecore.fap.table import INNER_OUTER_LIP, number
+
 PROP = "facecore_key_basis"  # custom property of the head mesh: KeyBasis.to_json()
 
-LOWER_LIP_INNER = (5, 10, 11)  # raise_b_midlip (2.3), raise_b_lip_lm (2.8), raise_b_lip_rm (2.9)
-LOWER_LIP_OUTER = (52, 57, 58)  # the same points of the outer lip contour (8.2, 8.7, 8.8), in the same order
+LOWER_LIP_INNER = tuple(number(n) for n in ("raise_b_midlip", "raise_b_lip_lm", "raise_b_lip_rm"))  # 2.3, 2.8, 2.9
+LOWER_LIP_OUTER = tuple(dict(INNER_OUTER_LIP)[i] for i in LOWER_LIP_INNER)  # the same points of the outer lip
 LOWER_LIP = LOWER_LIP_INNER + LOWER_LIP_OUTER
-JAW = 3  # open_jaw
+JAW = number("open_jaw")
 
 
 class KeyBasisError(ValueError):
