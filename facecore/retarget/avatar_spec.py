@@ -77,13 +77,12 @@ class AvatarSpec:
         return self.parts[0]
 
 
-def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None,
-               key_basis: keybasis.KeyBasis | None = None) -> AvatarSpec:
+def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> AvatarSpec:
     """Arrays of the demo avatar from a head model and an FDT (duck-typed, see the module docstring).
 
     ``key_ranges`` FAP -> (lower, upper) key units the FAP keys are built for; default: :func:`whole_key_ranges`
     for a head model with lid/mouth loops and feature points, else the FDT ranges (the synthetic stand-in).
-    ``key_basis``: default :func:`avatar_key_basis` (``jaw_relative`` for such a head model, else plain)."""
+    The FAP keys' basis: :func:`avatar_key_basis` (``jaw_relative`` for such a head model, else plain)."""
     mean = np.asarray(model.mean, dtype=np.float64)
     if fdt is None:  # no FDT yet: ARKit-named keys only
         ids, ranges, basis = [], np.zeros((0, 2)), np.zeros((0, len(mean), 3))
@@ -94,8 +93,7 @@ def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None,
     if basis.shape != (len(ids), len(mean), 3):
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
-    if key_basis is None:
-        key_basis = avatar_key_basis(model, ids)
+    key_basis = avatar_key_basis(model, ids)
     if ids and key_ranges is None and hasattr(model, "loops") and hasattr(model, "fp"):
         key_ranges = cached_whole_key_ranges(model, fdt, key_basis)
     basis = key_basis.key_fields(ids, basis)

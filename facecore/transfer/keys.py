@@ -30,17 +30,17 @@ class KeySet:
     basis: object = None  # the FAP keys' facecore.retarget.keybasis.KeyBasis (what ``facecore_key_basis`` stores)
 
 
-def build(model, fdt, transfer, fapu: dict, ranges: dict, key_basis=None) -> KeySet:
+def build(model, fdt, transfer, fapu: dict, ranges: dict) -> KeySet:
     """Every FDT FAP with a positive upper bound at that bound, and every ARKit unit of ``model.exp_basis``, carried
     by ``transfer`` (a :class:`facecore.transfer.deform.FieldTransfer`), each cleared of folds at both ends. The FAP
-    keys' fields are those of ``key_basis`` (default: the demo avatar's, ``avatar_spec.avatar_key_basis``; its
-    carried FAPs share the carrier's FAP unit, so one FAPU ratio scales a key)."""
+    keys' fields are those of the demo avatar's key basis (``avatar_spec.avatar_key_basis``; its carried FAPs
+    share the carrier's FAP unit, so one FAPU ratio scales a key)."""
     from facecore.fdt import fap_name
     from facecore.retarget import avatar_spec
     from facecore.retarget.mapping import ARKIT_NAMES
 
     ids = [int(k) for k in np.asarray(fdt.fap_ids).ravel()]
-    key_basis = key_basis if key_basis is not None else avatar_spec.avatar_key_basis(model, ids)
+    key_basis = avatar_spec.avatar_key_basis(model, ids)
     key_fields = key_basis.key_fields(ids, fdt.basis)
     names, scale, own, fields, kinds, smin, fr, ends = [], [], [], [], [], {}, {}, []
     for i, k in enumerate(ids):
