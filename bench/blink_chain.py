@@ -34,21 +34,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import fidelity  # noqa: E402
 
-#: per eye: the ARKit side, dlib's corner pair and upper/lower lid pairs, the FAP numbers of its upper/lower lid
-EYES = (("Right", (36, 39), ((37, 41), (38, 40)), (20, 22)), ("Left", (42, 45), ((43, 47), (44, 46)), (19, 21)))
+from facecore.fap import table  # noqa: E402
+from facecore.track import lids  # noqa: E402
+from facecore.track.gaze import opening  # noqa: E402
+
+#: per eye (the lid stage's, ``facecore.track.lids``): the ARKit side, dlib's corner pair and upper/lower lid pairs,
+#: the FAP numbers of its upper/lower lid
+EYES = tuple((blink[len("eyeBlink"):], corners, pairs,
+              tuple(table.number(f"close_{tb}_{blink[len('eyeBlink')].lower()}_eyelid") for tb in "tb"))
+             for (corners, pairs), (blink, _) in zip(lids.EYES, lids.UNITS))
 PEAK_MP = 0.35
 REST_MP = 0.2
 
 
 def lid_gap(P: np.ndarray, corners, pairs) -> np.ndarray:
-    """(F,) lid gap of (F, 68, 2) image points: the mean over ``pairs`` (upper, lower) of (lower - upper) along the
-    unit normal of the corner line ``corners`` that points down the image, divided by the corner distance."""
-    P = np.asarray(P, dtype=np.float64)
-    axis = P[:, corners[1]] - P[:, corners[0]]
-    width = np.linalg.norm(axis, axis=1)
-    n = np.stack([-axis[:, 1], axis[:, 0]], axis=1) / width[:, None]
-    n *= np.where(n[:, 1:2] < 0, -1.0, 1.0)
-    return np.mean([np.einsum("fd,fd->f", P[:, lo] - P[:, up], n) for up, lo in pairs], axis=0) / width
+    """(F,) lid gap of (F, 68, 2) image points: ``facecore.track.gaze.opening`` of the eye with corners ``corners``
+    and (upper, lower) lid pairs ``pairs`` (the mean of the pairs' distance along the image normal of the corner
+    line, over the corner distance)."""
+    (up0, lo0), (up1, lo1) = pairs
+    rows = [corners[0], up0, up1, corners[1], lo1, lo0]
+    return np.array([opening(p[rows]) for p in np.asarray(P, dtype=np.float64)])
 
 
 def split(y: np.ndarray, x: np.ndarray, part: np.ndarray) -> tuple[float, float]:
@@ -81,7 +86,7 @@ def run_tracker(path: Path):
 
 
 def chain(name: str) -> str:
-    from facecore.fap import estimate, table
+    from facecore.fap import estimate
 
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
