@@ -112,8 +112,6 @@ def render_gaze_clip(seed: int, rot_deg, gaze_deg, arkit: dict | None = None):
     """Render (or load from the cache) a Cycles clip of the held-out performer ``seed`` with head rotation
     ``rot_deg`` (F, 3) and gaze ``gaze_deg`` (F, 2) ``[yaw, pitch]`` degrees; returns a
     ``groundtruth.rendered_clips.Clip`` (its ``info["gaze_deg"]`` holds the gaze). Needs bpy when not cached."""
-    import cv2
-
     from groundtruth import rendered_clips as C
 
     rot_deg = np.asarray(rot_deg, float)
@@ -122,20 +120,15 @@ def render_gaze_clip(seed: int, rot_deg, gaze_deg, arkit: dict | None = None):
     if gaze_deg.shape != (len(rot_deg), 2):
         raise ValueError(f"gaze_deg must be ({len(rot_deg)}, 2), got {gaze_deg.shape}")
     d = gaze_clip_dir(seed, rot_deg, gaze_deg, arkit)
-    meta = d / "meta.json"
-    if not meta.exists():
+
+    def render():
         verts = C.identity_vertices(seed, "heldout")
         info = _with_gaze(lambda: C._render(seed, rot_deg, arkit, d, purpose="gaze clip", renderer="cycles",
                                             vertices=verts, identity="heldout", truth=True), gaze_deg)
-        info["key"] = d.name
         info["gaze_deg"] = gaze_deg.tolist()
-        tmp = d / "meta.json.tmp"
-        tmp.write_text(json.dumps(info))
-        tmp.replace(meta)
-    info = json.loads(meta.read_text())
-    images = [cv2.imread(str(d / p)) for p in info["paths"]]
-    if any(im is None for im in images):
-        raise FileNotFoundError(f"{d}: a cached frame is missing or unreadable; delete the directory to re-render")
+        return info
+
+    info, images = C.cached_render(d, render)
     small = {k: v for k, v in info.items() if k not in ("lm2d", "T", "R", "paths")}
     return C.Clip(images, float(info["focal_px"]), rot_deg, arkit, seed, np.asarray(info["lm2d"], float),
                   np.asarray(info["T"], float), np.asarray(info["R"], float), "cycles", "heldout", small)

@@ -230,18 +230,15 @@ def clip_dir(seed: int, rot_deg, arkit: dict, renderer: str = "cycles", identity
     return cache_dir("renders", f"clip_{seed}_{renderer}_{identity}_{key}")
 
 
-def render_clip(seed: int, rot_deg, arkit: dict | None = None, *, renderer: str = "cycles",
-                identity: str = "heldout") -> Clip:
-    """Render (or load from the cache) a clip; see the module docstring."""
+def cached_render(d: Path, render) -> tuple[dict, list]:
+    """``(meta, images BGR uint8)`` of the clip cached in the folder ``d``; ``render()`` (which writes the frames
+    into ``d`` and returns the meta dict) runs first when ``meta.json`` is missing, which is written last, so that
+    it marks a complete render."""
     import cv2
 
-    rot_deg = np.asarray(rot_deg, float)
-    arkit = {k: np.asarray(v, float) for k, v in (arkit or {}).items()}
-    verts = identity_vertices(seed, identity)
-    d = clip_dir(seed, rot_deg, arkit, renderer, identity, verts)
     meta = d / "meta.json"
     if not meta.exists():
-        info = _render(seed, rot_deg, arkit, d, renderer=renderer, vertices=verts, identity=identity, truth=True)
+        info = render()
         info["key"] = d.name
         tmp = d / "meta.json.tmp"
         tmp.write_text(json.dumps(info))
@@ -250,6 +247,18 @@ def render_clip(seed: int, rot_deg, arkit: dict | None = None, *, renderer: str 
     images = [cv2.imread(str(d / p)) for p in info["paths"]]
     if any(im is None for im in images):
         raise FileNotFoundError(f"{d}: a cached frame is missing or unreadable; delete the directory to re-render")
+    return info, images
+
+
+def render_clip(seed: int, rot_deg, arkit: dict | None = None, *, renderer: str = "cycles",
+                identity: str = "heldout") -> Clip:
+    """Render (or load from the cache) a clip; see the module docstring."""
+    rot_deg = np.asarray(rot_deg, float)
+    arkit = {k: np.asarray(v, float) for k, v in (arkit or {}).items()}
+    verts = identity_vertices(seed, identity)
+    d = clip_dir(seed, rot_deg, arkit, renderer, identity, verts)
+    info, images = cached_render(d, lambda: _render(seed, rot_deg, arkit, d, renderer=renderer, vertices=verts,
+                                                    identity=identity, truth=True))
     lm2d = np.asarray(info["lm2d"], float) if "lm2d" in info else None
     T = np.asarray(info["T"], float) if "T" in info else None
     R = np.asarray(info["R"], float) if "R" in info else None
