@@ -83,8 +83,7 @@ class FitResult:
     r2: np.ndarray  # (N,) squared normalised residuals at the final estimate
     iterations: int
     confidence: float
-    exp_pts: np.ndarray | None = None  # (N, 3, K_exp) mm per unit: the expression basis at the correspondences
-
+    exp_pts: np.ndarray  # (N, 3, K_exp) mm per unit: the expression basis at the correspondences
 
     def kept_counts(self, kind: np.ndarray) -> dict:
         return {name: int((self.active & (kind == k)).sum()) for k, name in enumerate(KIND_NAMES)}

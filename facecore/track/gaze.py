@@ -194,7 +194,7 @@ def _parabola(a: float, b: float, c: float) -> float:
     return 0.0 if d >= 0 else float(np.clip(0.5 * (a - c) / d, -0.5, 0.5))
 
 
-def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray) -> tuple[np.ndarray, float]:
     """``([yaw, pitch] radians, confidence)`` of the gaze whose predicted iris best matches ``darkness`` (N,) at
     the pixel directions ``u`` (N, 3) (step 4 of the module docstring), both taken orthogonal to the columns of
     ``nuisance`` (N, k) (darkness that does not move with the gaze: the lid bands); NaN angles and 0 when
@@ -202,9 +202,8 @@ def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray | None = 
     nan = np.full(2, np.nan)
     if len(u) < MIN_PIXELS:
         return nan, 0.0
-    B = np.ones((len(u), 1 if nuisance is None else 1 + nuisance.shape[1]))
-    if nuisance is not None:
-        B[:, 1:] = nuisance
+    B = np.ones((len(u), 1 + nuisance.shape[1]))
+    B[:, 1:] = nuisance
     # an orthonormal basis of B's columns: B L^-T, L the Cholesky factor of B^T B (a few columns, no QR's overhead)
     try:
         Q = B @ np.linalg.inv(np.linalg.cholesky(B.T @ B)).T
