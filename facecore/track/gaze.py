@@ -41,8 +41,11 @@ from collections import deque
 import cv2
 import numpy as np
 
-#: per eye in [left, right] order: the six lid landmarks (dlib numbering: corner, two upper, corner, two lower)
-EYE_ROWS = ((42, 43, 44, 45, 46, 47), (36, 37, 38, 39, 40, 41))
+from .lids import EYES
+
+#: per eye in [left, right] order: the six lid landmarks (dlib numbering: corner, two upper, corner, two lower), the
+#: lid stage's eyes (``facecore.track.lids.EYES``, right eye first)
+EYE_ROWS = tuple((c0, u0, u1, c1, l1, l0) for (c0, c1), ((u0, l0), (u1, l1)) in reversed(EYES))
 PATCH_EYE_PX = 16.0  # corner-to-corner distance in the resampled patch
 PATCH_SIZE = (24, 16)  # patch width, height (pixels)
 MASK_ERODE_PX = 1  # patch pixels taken off the lid polygon's edge (lid margins, lash lines)
