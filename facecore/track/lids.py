@@ -38,7 +38,7 @@ MIN_GAP_CHANGE_PX = 1e-3  # a unit that moves the projected gap less than this i
 #: the eye (several times what the run moves them on real clips), so its lids are not used
 MAX_CORNER_SHIFT = 0.25
 #: the second cascade run starts at this stage of the cascade (bench/bench_fidelity.py's blink rows hold with it)
-RELOCATE_FIRST_STAGE = 9
+RELOCATE_FIRST_STAGE = 7
 
 
 class LidStage:
