@@ -137,7 +137,7 @@ def test_each_eye_follows_the_demo_clips_blink():
     assert acc["frames_tracked"] >= 115, acc
     names = list(track.expression_names)
     for eye in ("Left", "Right"):
-        assert acc[f"eyeBlink{eye}_correlation"] > 0.7, acc
+        assert acc[f"eyeBlink{eye}_correlation"] > 0.85, acc
         closed = np.asarray(truth["arkit"][f"eyeBlink{eye}"]) >= 0.9
         wide = np.asarray(track.expression[:, names.index(f"eyeWide{eye}")], float)[closed]
         assert np.all(wide < 0.5), (eye, wide)
