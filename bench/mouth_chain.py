@@ -25,7 +25,9 @@ mid-point, x along p36 -> p45, unit their distance), so that head roll and size 
 right corner, p54 the left one (a video that is not mirrored); the mid-point shift tells a mouth that moves sideways
 from one that widens. Last, how much of the smile goes into the head pose (:func:`pose_shift`): the change from rest
 to smile of facecore's and dlib+PnP's angles minus MediaPipe's (and facecore's minus dlib+PnP's); a rigid head does
-not turn because its mouth smiles, so a change there is expression read as pose (or a peer's own).
+not turn because its mouth smiles, so a change there is expression read as pose (or a peer's own). And the expression units of the fit that
+change most from rest to smile (:func:`unit_changes`): a unit that shifts the whole mouth sideways
+(``mouthLeft``/``mouthRight``) where the corners should part shows the fit reading a smile as a shift.
 Frames: those where the tracker is usable (confidence >= ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68
 points, and both peers found the face. Peers are measured against, never fitted to.
 """
@@ -45,7 +47,8 @@ import fidelity  # noqa: E402
 
 def run_tracker(path: Path):
     """Per frame: (index, confidence, cascade (68, 2) or None, tracked (68, 2), zero-expression model (68, 2),
-    reported head quaternion (4,), fitted (68, 2), fitted expression at the reported pose (68, 2)); image px."""
+    reported head quaternion (4,), fitted (68, 2), fitted expression at the reported pose (68, 2), the fitted
+    expression coefficients (K_exp,)); image px. Second value: the model's expression unit names."""
     from facecore import video as fvideo
     from facecore.track.deformable import SurfacePoints
     from facecore.track.pose import quat_to_matrix
@@ -71,8 +74,8 @@ def run_tracker(path: Path):
             fitted = tr.camera.project_head(tr.R, tr.T, pts.with_offset(off).eval(V))
             fit_rep = tr.camera.project_head(R, r.translation, pts.with_offset(off).eval(V))
             out.append((r.index, r.confidence, cascade, np.asarray(r.landmarks, float), zero,
-                        np.asarray(r.quaternion, float), fitted, fit_rep))
-    return out
+                        np.asarray(r.quaternion, float), fitted, fit_rep, np.asarray(tr.a_exp, float).copy()))
+    return out, [str(n) for n in tr.model.exp_names]
 
 
 def measure(P: np.ndarray, iod: np.ndarray) -> tuple:
@@ -95,6 +98,14 @@ def corners(P: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.stack([(Q * ex[:, None]).sum(-1), (Q * ey[:, None]).sum(-1)], axis=-1) / s[:, None, None]
 
 
+def unit_changes(A: np.ndarray, names, smile: np.ndarray, rest: np.ndarray, n: int = 6) -> list:
+    """The ``n`` expression units whose mean coefficient changes most from the ``rest`` to the ``smile`` frames
+    (boolean masks) of ``A`` (F, K) with unit ``names`` (K,): [(name, change)], largest magnitude first."""
+    d = A[smile].mean(axis=0) - A[rest].mean(axis=0)
+    order = np.argsort(-np.abs(d), kind="stable")[:n]
+    return [(str(names[k]), float(d[k])) for k in order]
+
+
 def pose_shift(E: np.ndarray, E_ref: np.ndarray, smile: np.ndarray, rest: np.ndarray) -> np.ndarray:
     """(3,) how much the angles ``E`` (F, 3) [pitch, yaw, roll] deg differ from ``E_ref`` more at the ``smile``
     frames than at the ``rest`` frames (boolean masks): mean of E - E_ref over smile minus that over rest."""
@@ -105,7 +116,8 @@ def pose_shift(E: np.ndarray, E_ref: np.ndarray, smile: np.ndarray, rest: np.nda
 def chain(name: str) -> str:
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
-    rows = [r for r in run_tracker(path) if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
+    tracked, exp_names = run_tracker(path)
+    rows = [r for r in tracked if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
     fr = np.array([r[0] for r in rows], dtype=np.int64)
     ok = pe["mp_ok"][fr].astype(bool) & pe["dlib_ok"][fr].astype(bool)
     fr = fr[ok]
@@ -136,6 +148,9 @@ def chain(name: str) -> str:
         d = c[hi].mean(axis=0) - c[lo].mean(axis=0)
         lines.append(f"  {k:16s} {-d[0, 0]:+15.3f} {-d[0, 1]:+7.3f} | {d[1, 0]:+14.3f} {-d[1, 1]:+7.3f} | "
                      f"{0.5 * (d[0, 0] + d[1, 0]):+.3f}")
+    # which units the fit moves for the smile: a unit that shifts the whole mouth sideways takes a corner inwards
+    ch = unit_changes(np.array([r[8] for r in rows]), exp_names, hi, lo)
+    lines.append("  fit's expression at the smile minus at rest: " + ", ".join(f"{k} {v:+.2f}" for k, v in ch))
     # a smile the fit puts into the head pose: each tracker's angles against MediaPipe's, smile minus rest
     e_mp = fidelity.euler(fidelity.orthonormal(pe["mp_matrix"][fr][:, :3, :3]))
     e_dl = fidelity.euler(pe["pnp_H"][fr])

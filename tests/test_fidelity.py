@@ -216,6 +216,26 @@ def test_mouth_chain_corners_in_the_eye_frame():
                                np.broadcast_to([0.1, 0.0], (1, 2, 2)), atol=1e-12)
 
 
+def test_mouth_chain_unit_changes_rank_the_smile_minus_rest_change():
+    """bench/mouth_chain.py's unit_changes: the units whose mean moves most between the rest and the smile frames,
+    by magnitude (a unit that falls counts as much as one that rises), a unit constant over both not at all."""
+    import mouth_chain
+
+    rng = np.random.default_rng(3)
+    F = 40
+    smile = np.zeros(F, bool)
+    smile[:10] = True
+    rest = np.zeros(F, bool)
+    rest[20:] = True
+    A = np.tile([0.1, 0.5, 0.2, 0.3], (F, 1)) + 0.001 * rng.standard_normal((F, 4))
+    A[smile, 1] -= 0.30  # falls at the smile
+    A[smile, 3] += 0.10  # rises less
+    A[10:20, 2] += 5.0  # moves only in frames that are neither smile nor rest: not counted
+    ch = mouth_chain.unit_changes(A, ["a", "b", "c", "d"], smile, rest, n=2)
+    assert [k for k, _ in ch] == ["b", "d"]
+    np.testing.assert_allclose([v for _, v in ch], [-0.30, 0.10], atol=0.002)
+
+
 def test_mouth_chain_pose_shift_is_the_smile_minus_rest_difference():
     """bench/mouth_chain.py's pose_shift: a constant offset between two trackers cancels, a tilt only at the smile
     frames shows with its sign, per angle."""
