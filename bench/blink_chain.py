@@ -24,7 +24,6 @@ never fitted to.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -135,17 +134,8 @@ def chain(name: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="each eye's blink through the stages: landmarks, lid stage, FAPs, ARKit")
-    ap.add_argument("--clips", default=",".join(fidelity.CLIPS),
-                    help="comma-separated sample names or videos (%(default)s)")
-    a = ap.parse_args(argv)
-    try:
-        for name in [c for c in a.clips.split(",") if c]:
-            print(chain(name), flush=True)
-    except (RuntimeError, ValueError, OSError) as exc:
-        print(f"blink_chain: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return fidelity.chain_main("blink_chain", "each eye's blink through the stages: landmarks, lid stage, FAPs, "
+                               "ARKit", chain, argv)
 
 
 if __name__ == "__main__":

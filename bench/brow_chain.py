@@ -18,7 +18,6 @@ point's FAP carries. Peers are measured against, never fitted to.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -106,16 +105,7 @@ def chain(name: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="where a brow raise becomes browInnerUp (issue 12 item 3)")
-    ap.add_argument("--clips", default=",".join(fidelity.CLIPS))
-    a = ap.parse_args(argv)
-    try:
-        for name in [c for c in a.clips.split(",") if c]:
-            print(chain(name), flush=True)
-    except (RuntimeError, ValueError, OSError, KeyError) as exc:
-        print(f"brow_chain: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return fidelity.chain_main("brow_chain", "where a brow raise becomes browInnerUp (issue 12 item 3)", chain, argv)
 
 
 if __name__ == "__main__":

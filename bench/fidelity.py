@@ -604,6 +604,24 @@ def plot(results: list, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
+def chain_main(prog: str, description: str, chain, argv=None, clips=CLIPS) -> int:
+    """The command line of a per-clip diagnostic (``bench/*_chain.py``): ``--clips`` comma-separated sample names or
+    videos (default ``clips``), ``chain(name)`` -> text printed per clip; a clip that cannot be read or evaluated
+    (an unknown sample name included) -> ``prog: message`` on stderr and exit 2."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--clips", default=",".join(clips), help="comma-separated sample names or videos (%(default)s)")
+    a = ap.parse_args(argv)
+    try:
+        for name in [c for c in a.clips.split(",") if c]:
+            print(chain(name), flush=True)
+    except (RuntimeError, ValueError, OSError, KeyError) as exc:
+        print(f"{prog}: {exc.args[0] if isinstance(exc, KeyError) and exc.args else exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def run(clips=CLIPS, tracks: dict | None = None, faps: dict | None = None, cache_tracks: bool = True,
         log=None) -> list:
     """Evaluate ``clips`` (sample names or video paths). ``tracks`` / ``faps``: {clip: path} overrides (an

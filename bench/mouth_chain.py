@@ -34,7 +34,6 @@ points, and both peers found the face. Peers are measured against, never fitted 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -166,16 +165,8 @@ def chain(name: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="mouth width and corner lift: dlib, the cascade, the tracked face")
-    ap.add_argument("--clips", default="cap12,cap13", help="comma-separated sample names or videos (%(default)s)")
-    a = ap.parse_args(argv)
-    try:
-        for name in [c for c in a.clips.split(",") if c]:
-            print(chain(name), flush=True)
-    except (RuntimeError, ValueError, OSError) as exc:
-        print(f"mouth_chain: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return fidelity.chain_main("mouth_chain", "mouth width and corner lift: dlib, the cascade, the tracked face",
+                               chain, argv, clips=("cap12", "cap13"))
 
 
 if __name__ == "__main__":
