@@ -111,13 +111,13 @@ def eyeball_au(track, trusted: np.ndarray, neutral_rows=None) -> tuple[list, np.
     g = np.asarray(gaze, np.float64)
     c = np.asarray(track.gaze_confidence, np.float64)
     out = np.full((len(g), len(EYEBALL_FAPS)), np.nan)
+    rest = np.zeros(len(g), bool)
+    if neutral_rows is not None:
+        rest[np.asarray(neutral_rows, int)] = True
     for j, (e, a) in enumerate(_GAZE_INDEX):
         ok = trusted & (c[:, e] > 0) & np.isfinite(g[:, e, a])
         if not ok.any():
             continue
-        rest = np.zeros(len(g), bool)
-        if neutral_rows is not None:
-            rest[np.asarray(neutral_rows, int)] = True
         ref = float(np.median(g[ok & rest, e, a] if (ok & rest).any() else g[ok, e, a]))
         out[ok, j] = (g[ok, e, a] - ref) / table.AU_RAD
     keep = np.isfinite(out).any(axis=0)

@@ -218,6 +218,7 @@ class Tracker:
         self.gaze = (GazeStage(head.eye_centres, head.pupils)
                      if hasattr(head, "eye_centres") and hasattr(head, "pupils") else None)
         self._eye_points = [SurfacePoints(model.lm_tri[list(r)], model.lm_bary[list(r)]) for r in EYE_ROWS]
+        self._eye_mean = [pts.eval(model.mean) for pts in self._eye_points]  # the mean head's lid points, mm
         face_tri = ~model.artificial[model.triangles].any(axis=1)
         self.face_triangles = face_tri
         self.keyframes = KeyframeStore()
@@ -327,8 +328,8 @@ class Tracker:
         """(2, 3) mm, head frame, per eye [left, right]: how far the identity and the performer's landmark offsets
         move that eye's six lid landmarks from the mean head's, on average: the eyeball centre moves with them."""
         out = np.empty((2, 3))
-        for e, (pts, rows) in enumerate(zip(self._eye_points, EYE_ROWS)):
-            d = pts.eval(self.neutral) - pts.eval(self.model.mean)
+        for e, (pts, mean, rows) in enumerate(zip(self._eye_points, self._eye_mean, EYE_ROWS)):
+            d = pts.eval(self.neutral) - mean
             if self.cfg.landmark_offsets:
                 d = d + self.lm_offset[list(rows)]
             out[e] = d.mean(axis=0)
