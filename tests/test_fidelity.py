@@ -198,6 +198,46 @@ def test_pitch_sfm_bundle_adjustment_recovers_a_known_layout_and_poses():
     assert tilt < 0.1
 
 
+def test_smile_ceiling_head_offsets_undo_the_pose():
+    """bench/smile_ceiling.py's head-frame offsets: points of a 3D face seen turned and pitched, two mouth corners
+    moved in the head's x-y plane, come back as those moves (units of the face's outer-eye distance), the rest 0."""
+    import smile_ceiling
+
+    from facecore import model as fm
+
+    face = fm.load().landmarks_3d()
+    unit = np.linalg.norm(face[45] - face[36])
+    moved = face.copy()
+    moved[48, :2] += (-3.0, 2.0)  # the right corner out and up, mm
+    moved[54, :2] += (0.0, 4.0)  # the left corner up
+    f, W, H = 500.0, 640, 480
+    K = np.array([[f, 0, (W - 1) / 2.0], [0, f, (H - 1) / 2.0], [0, 0, 1.0]])
+    P = []
+    for yaw, pitch in ((0.0, 0.0), (15.0, -10.0), (-20.0, 8.0)):
+        X = moved @ (fidelity.C_FLIP @ _rot(1, yaw) @ _rot(0, pitch)).T + [10.0, -5.0, 600.0]
+        P.append(f * X[:, :2] / X[:, 2:] + K[:2, 2])
+    D = smile_ceiling.head_offsets(np.array(P), face, tuple(range(17, 36)) + (36, 39, 42, 45), K)
+    want = np.zeros((68, 2))
+    want[48], want[54] = np.array([-3.0, 2.0]) / unit, np.array([0.0, 4.0]) / unit
+    np.testing.assert_allclose(D, np.broadcast_to(want, D.shape), atol=2e-3)
+
+
+def test_smile_ceiling_held_out_r_tells_a_shared_read_out_from_none():
+    """bench/smile_ceiling.py's read-out: a linear relation shared by two clips is found on the held-out one; a target
+    that the features do not carry is not."""
+    import smile_ceiling
+
+    rng = np.random.default_rng(7)
+
+    def clip(n):
+        X = np.cumsum(rng.normal(0, 1, (n, 6)), axis=0)  # slow, episode-like features
+        return X, X @ [0.5, -0.2, 0.0, 0.1, 0.0, 0.3] + rng.normal(0, 0.5, n)
+
+    (Xa, ya), (Xb, yb) = clip(400), clip(300)
+    assert smile_ceiling.held_out_r([(Xa, ya)], (Xb, yb)) > 0.95
+    assert abs(smile_ceiling.held_out_r([(Xa, ya)], (Xb, rng.normal(0, 1, 300)))) < 0.3
+
+
 def test_mouth_chain_corners_in_the_eye_frame():
     """bench/mouth_chain.py's corner positions: in the frame of the reference's outer eye corners, so that a rolled
     and scaled copy of a face gives the same figures, and each corner on its own."""
@@ -268,7 +308,8 @@ _SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dl
           "outer ones, so the fit spends mouth units (pursing, pucker) on the resting mouth and the smile goes into "
           "releasing them and into units that part the lips; and the fit keeps little of the performer's left corner "
           "motion that the cascade sees, so the corner FAPs of that side hardly move and no FAP -> ARKit reading "
-          "finds the smile there; bench/mouth_chain.py measures both, per corner (item 3)")
+          "finds the smile there; bench/mouth_chain.py measures both, per corner; bench/smile_ceiling.py: a read-out "
+          "learned on cap12 follows cap13's smile from the cascade's mouth points, not from the fit's (item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 # (clip, metric) -> reason: the targets not met (baseline c66c900; rows that have passed since are asserted)
