@@ -284,9 +284,13 @@ def test_real_clip_resting_frames_give_the_rest_face(bpy_clean, avatar, model, c
                    "for it with the inner lower lip 6 mm below the tracked one (2.3 -21.1 vs -14.7 mm, 8.2 -12.7 vs "
                    "-14.4), and the lower lip between them is squeezed to 9 % (frames 58-62, 108-116 of 120; the "
                    "compressed triangles lie on the outer lower lip by 8.2/8.7 and below it; the jaw-relative key "
-                   "basis changes no mix's geometry). An open_jaw field that takes 2.1 along the jaw's arc (the model's jawOpen path) makes every mix "
-                   "whole but lowers the fidelity benchmark's jawOpen slopes and cap12 smile r, also with the ARKit "
-                   "table rebuilt from that FDT")
+                   "basis changes no mix's geometry). An open_jaw field whose value is 2.1's vertical displacement and "
+                   "whose chin swings back along the jaw's arc (as the units move it, along the model's jawOpen path, "
+                   "or on the rigid turn of the model's lower teeth) makes every mix whole, but that backward swing is "
+                   "nearly the opposite of thrust_jaw's field (forward only), so the FAP solve and the ARKit "
+                   "signatures trade the two: the ARKit table rebuilt from that FDT reads the model's own jaw and "
+                   "lower-lip units worse (test_fap_arkit's mixture checks fail) and the fidelity benchmark loses "
+                   "cap12's jawOpen slope and smile r")
 def test_real_clip_mixes_every_frame_whole(bpy_clean, avatar, check, carphone_clip):
     keys = _clip_keys(avatar, carphone_clip)
     bad = []
