@@ -47,9 +47,8 @@ REST_MP = 0.2
 
 
 def lid_gap(P: np.ndarray, corners, pairs) -> np.ndarray:
-    """(F,) lid gap of (F, 68, 2) image points: ``facecore.track.gaze.opening`` of the eye with corners ``corners``
-    and (upper, lower) lid pairs ``pairs`` (the mean of the pairs' distance along the image normal of the corner
-    line, over the corner distance)."""
+    """(F,) lid gap over corner distance of (F, 68, 2) image points: ``facecore.track.gaze.opening`` of the eye with
+    corners ``corners`` and (upper, lower) lid pairs ``pairs``."""
     (up0, lo0), (up1, lo1) = pairs
     rows = [corners[0], up0, up1, corners[1], lo1, lo0]
     return np.array([opening(p[rows]) for p in np.asarray(P, dtype=np.float64)])

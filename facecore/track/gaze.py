@@ -41,7 +41,7 @@ from collections import deque
 import cv2
 import numpy as np
 
-from .lids import EYES
+from .lids import EYES, corner_normal, lid_gap
 
 #: per eye in [left, right] order: the six lid landmarks (dlib numbering: corner, two upper, corner, two lower), the
 #: lid stage's eyes (``facecore.track.lids.EYES``, right eye first)
@@ -88,15 +88,13 @@ def directions(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
 
 
 def opening(lids: np.ndarray) -> float:
-    """An eye's lid gap over its corner distance, from its six lid landmarks (6, 2) px (dlib order): the mean of
-    the two upper/lower pairs' distance along the image normal of the corner line; NaN when not finite."""
+    """An eye's lid gap (the lid stage's, ``facecore.track.lids.lid_gap``) over its corner distance, from its six
+    lid landmarks (6, 2) px (dlib order); NaN when not finite."""
     p = np.asarray(lids, np.float64)
-    axis = p[3] - p[0]
-    width = float(np.hypot(*axis))
+    width = float(np.hypot(*(p[3] - p[0])))
     if not (np.isfinite(p).all() and width > 0):
         return float("nan")
-    n = np.array([-axis[1], axis[0]]) / width
-    return 0.5 * float((p[5] - p[1] + p[4] - p[2]) @ n) / width
+    return lid_gap(p[[[1, 5], [2, 4]]], corner_normal(p[0], p[3])) / width
 
 
 def eye_pixels(gray: np.ndarray, lids: np.ndarray):

@@ -3,8 +3,8 @@
 The frame's fit (``facecore.track.fit``) weighs the twelve eye landmarks against sixty other landmarks, the
 silhouette, the interest points and a prior over all expression units, so a lid that closes in 2-3 frames comes
 out only part closed. Here, per eye, the one quantity the landmarks measure well, the lid gap, is matched on its
-own: the gap of the located landmarks (mean over the two upper/lower pairs, 37-41 / 38-40 and 43-47 / 44-46, of
-the distance along the image normal of the eye's corner line) against the gap of the model's lid points at the
+own: the gap of the located landmarks (:func:`lid_gap`: mean over the two upper/lower pairs, 37-41 / 38-40 and
+43-47 / 44-46, of the distance along the image normal of the eye's corner line) against the gap of the model's lid points at the
 fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: one signed closure, blink > 0, wide
 < 0) re-solved and every other coefficient held. A gap is a difference of two points of one eye, so a pose or
 brow error that moves the whole eye does not enter it.
@@ -39,6 +39,21 @@ MIN_GAP_CHANGE_PX = 1e-3  # a unit that moves the projected gap less than this i
 MAX_CORNER_SHIFT = 0.25
 #: the second cascade run starts at this stage of the cascade (bench/bench_fidelity.py's blink rows hold with it)
 RELOCATE_FIRST_STAGE = 7
+
+
+def corner_normal(c0: np.ndarray, c1: np.ndarray) -> np.ndarray:
+    """(2,) unit normal of an eye's corner line from ``c0`` to ``c1`` (px), pointing down in the image (from the
+    upper lid to the lower)."""
+    axis = c1 - c0
+    n = np.array([-axis[1], axis[0]]) / (np.linalg.norm(axis) + 1e-12)
+    return -n if n[1] < 0 else n
+
+
+def lid_gap(pairs: np.ndarray, n: np.ndarray) -> float:
+    """An eye's lid gap, px: the mean over its upper/lower lid pairs ``pairs`` (P, 2, 2) px (pair, (upper, lower),
+    xy) of the lower point's offset from the upper along the corner line's normal ``n`` (:func:`corner_normal`)."""
+    p = np.asarray(pairs, float)
+    return float(np.mean((p[:, 1] - p[:, 0]) @ n))
 
 
 class LidStage:
@@ -89,19 +104,15 @@ class LidStage:
             ids = [c0, c1] + [i for p in pairs for i in p]
             if kb < 0 or kw < 0 or not np.all(valid[ids]) or not np.isfinite(uv[ids]).all():
                 continue
-            axis = uv[c1] - uv[c0]
-            n = np.array([-axis[1], axis[0]]) / (np.linalg.norm(axis) + 1e-12)
-            if n[1] < 0:  # the normal pointing down in the image (upper -> lower lid)
-                n = -n
-            g_obs = float(np.mean([(uv[lo] - uv[up]) @ n for up, lo in pairs]))
+            n = corner_normal(uv[c0], uv[c1])
+            g_obs = lid_gap(uv[[list(p) for p in pairs]], n)
             # model points of this eye with its blink and wide at zero, and each unit at 1
             a0 = a.copy()
             a0[kb] = a0[kw] = 0.0
             X0 = self.points[e].eval(neutral) + np.einsum("nkd,k->nd", self.basis[e], a0)
 
             def gap(X):
-                p = camera.project_head(R, T, X).reshape(2, 2, 2)  # pair, (upper, lower), xy
-                return float(np.mean((p[:, 1] - p[:, 0]) @ n))
+                return lid_gap(camera.project_head(R, T, X).reshape(2, 2, 2), n)  # pair, (upper, lower), xy
 
             g0 = gap(X0)
             gb = gap(X0 + self.basis[e][:, kb]) - g0  # < 0: the blink unit closes the gap
