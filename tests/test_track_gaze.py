@@ -60,21 +60,21 @@ def _drawn_eye(yaw_deg: float, pitch_deg: float, closed: bool = False):
 @pytest.mark.parametrize("yaw, pitch", [(0.0, 0.0), (20.0, 0.0), (-20.0, 5.0), (10.0, 12.0), (-8.0, -10.0)])
 def test_drawn_eye_gaze_is_recovered(yaw, pitch):
     img, lm, R, T, cam, stage = _drawn_eye(yaw, pitch)
-    a, conf, irises = stage.estimate(img, lm, R, T, cam)
+    a, conf = stage.estimate(img, lm, R, T, cam)
     err = np.degrees(a) - [yaw, pitch]
-    assert (conf > 0.5).all() and np.isfinite(irises).all()
+    assert (conf > 0.5).all()
     assert np.abs(err).max() < 4.0, (np.degrees(a), err)
 
 
 def test_closed_or_missing_eye_is_flagged_not_guessed():
     img, lm, R, T, cam, stage = _drawn_eye(10.0, 0.0, closed=True)
-    a, conf, _ = stage.estimate(img, lm, R, T, cam)
+    a, conf = stage.estimate(img, lm, R, T, cam)
     assert np.isnan(a).all() and (conf == 0).all()
     img, lm, R, T, cam, stage = _drawn_eye(10.0, 0.0)
     lm[36] = np.nan  # one eye's corner unknown: that eye only is flagged
-    a, conf, _ = stage.estimate(img, lm, R, T, cam)
+    a, conf = stage.estimate(img, lm, R, T, cam)
     assert np.isnan(a[1]).all() and conf[1] == 0 and np.isfinite(a[0]).all() and conf[0] > 0.5
-    a, conf, _ = stage.estimate(np.full_like(img, 120), lm, R, T, cam)  # a blank picture: nothing to see
+    a, conf = stage.estimate(np.full_like(img, 120), lm, R, T, cam)  # a blank picture: nothing to see
     assert np.isnan(a).all() and (conf == 0).all()
 
 

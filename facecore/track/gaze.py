@@ -261,21 +261,20 @@ class GazeStage:
 
     def estimate(self, gray: np.ndarray, landmarks: np.ndarray, R: np.ndarray, T: np.ndarray, camera,
                  shift: np.ndarray | None = None,
-                 located: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per eye ``[left, right]``: ``angles`` (2, 2) ``[yaw, pitch]`` radians (NaN where flagged),
-        ``confidence`` (2,) in [0, 1] (0 where flagged) and the iris centres (2, 2) px (the projected pupil of
-        the fitted gaze), from the frame's ``landmarks`` (68, 2) px at the head pose ``R, T`` (camera frame);
+                 located: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per eye ``[left, right]``: ``angles`` (2, 2) ``[yaw, pitch]`` radians (NaN where flagged) and
+        ``confidence`` (2,) in [0, 1] (0 where flagged), from the frame's ``landmarks`` (68, 2) px at the head pose
+        ``R, T`` (camera frame);
         ``shift`` (2, 3) mm moves each eye centre (the identity's and the performer's offset of that eye's
         landmarks). ``located`` (68, 2) px: lid landmarks located in this picture, when ``landmarks`` are a
         model's projection: an eye they show closed (:meth:`closed`) is flagged; the stage keeps each eye's
         recent openings (one clip, one performer)."""
         out = np.full((2, 2), np.nan)
         conf = np.zeros(2)
-        irises = np.full((2, 2), np.nan)
         R = np.asarray(R, float)
         T = np.asarray(T, float)
         if not (np.isfinite(R).all() and np.isfinite(T).all()):
-            return out, conf, irises
+            return out, conf
         lm = np.asarray(landmarks, np.float64)
         for e, rows in enumerate(EYE_ROWS):
             if located is not None and self.closed(e, np.asarray(located, float)[list(rows)]):
@@ -288,5 +287,4 @@ class GazeStage:
             a, c = fit_gaze(u, px[1][hit], px[2][hit])
             if c > 0:
                 out[e], conf[e] = a, min(c, 1.0)
-                irises[e] = camera.project_head(R, T, (centre + self.radii[e] * directions(*a))[None])[0]
-        return out, conf, irises
+        return out, conf

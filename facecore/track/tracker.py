@@ -315,7 +315,7 @@ class Tracker:
                 # lid landmarks located in this frame (the lid stage's), which follow a closing lid all the way
                 located = None if res.status == "reinit" else self._lid_uv
                 t = _time.perf_counter()
-                res.gaze, res.gaze_confidence, _ = self.gaze.estimate(
+                res.gaze, res.gaze_confidence = self.gaze.estimate(
                     gray, res.landmarks, quat_to_matrix(res.quaternion), res.translation, self.camera,
                     self._eye_shift(), located)
                 timings["gaze"] = _time.perf_counter() - t
