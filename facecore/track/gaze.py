@@ -229,14 +229,6 @@ def fit_gaze(u: np.ndarray, darkness: np.ndarray, nuisance: np.ndarray) -> tuple
     return np.array([fy[i] + h * dy, fp[j] + h * dp]), best
 
 
-def _percentile(values, q: float) -> float:
-    """``np.percentile(values, q)`` (linear interpolation) of a short sequence, without its overhead."""
-    v = np.sort(np.fromiter(values, float))
-    x = 0.01 * q * (len(v) - 1)
-    k = min(int(x), len(v) - 2) if len(v) > 1 else 0
-    return float(v[k] + (x - k) * (v[k + 1] - v[k])) if len(v) > 1 else float(v[0])
-
-
 class GazeStage:
     """``GazeStage(eye_centres, pupils)``: the model's eyeball rotation centres and pupils (FP 3.5, 3.6), (2, 3)
     head frame mm, ``[left, right]``; each eye's radius is its pupil's distance from its centre."""
@@ -257,7 +249,7 @@ class GazeStage:
             return True
         h = self.openings[e]
         h.append(o)
-        return len(h) >= 5 and o < CLOSED_FRACTION * _percentile(h, OPEN_PERCENTILE)
+        return len(h) >= 5 and o < CLOSED_FRACTION * float(np.percentile(h, OPEN_PERCENTILE))
 
     def estimate(self, gray: np.ndarray, landmarks: np.ndarray, R: np.ndarray, T: np.ndarray, camera,
                  shift: np.ndarray | None = None,
