@@ -19,7 +19,8 @@ import numpy as np
 from facecore.retarget import keybasis
 from facecore.retarget.avatar_spec import MATERIALS, AvatarSpec
 
-RANGES_PROP = "facecore_fap_ranges"  # same name as pipeline.RANGES_PROP
+from .pipeline import RANGES_PROP
+
 COLLECTION = "facecore_avatar"
 BONE = "head"
 

@@ -26,7 +26,7 @@ from facecore.retarget import mapping as M
 from . import animation
 from .console import quiet_stdout
 
-RANGES_PROP = "facecore_fap_ranges"
+RANGES_PROP = "facecore_fap_ranges"  # the head mesh's custom property of stored FAP ranges (module docstring)
 HEAD_BONE_CANDIDATES = ("head", "Head", "DEF-head", "ORG-head", "mixamorig:Head", "Head_M", "c_head.x",
                         "CC_Base_Head", "J_Bip_C_Head", "spine.006", "DEF-spine.006", "neck", "Neck")
 

@@ -75,7 +75,9 @@ def key_tiles(head_obj):
 
     from facecore.fdt import fap_name
 
-    ranges = {int(k): v for k, v in json.loads(head_obj.get("facecore_fap_ranges", "{}")).items()}
+    from .pipeline import RANGES_PROP
+
+    ranges = {int(k): v for k, v in json.loads(head_obj.get(RANGES_PROP, "{}")).items()}
     kb = head_obj.data.shape_keys.key_blocks if head_obj.data.shape_keys else {}
     tiles = [("neutral (all keys 0)", {})]
     for k in sorted(ranges):

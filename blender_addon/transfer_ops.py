@@ -22,8 +22,8 @@ import numpy as np
 from facecore.retarget import keybasis
 
 from .console import quiet_stderr, quiet_stdout
+from .pipeline import RANGES_PROP
 
-RANGES_PROP = "facecore_fap_ranges"  # same name as avatar.RANGES_PROP / pipeline.RANGES_PROP
 RENDER_PX = 512
 
 
