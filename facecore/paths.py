@@ -126,7 +126,7 @@ def temp_path_for(path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_output(path, mkdir: bool = True):
+def atomic_output(path):
     """Context manager yielding a temporary path to write instead of ``path``; on a normal exit it is
     renamed onto ``path`` (``os.replace``, atomic on one file system), on an exception (or when the writer
     made no file) it is removed and ``path`` is untouched::
@@ -135,8 +135,7 @@ def atomic_output(path, mkdir: bool = True):
             write_video(tmp)
     """
     p = check_output(path)
-    if mkdir:
-        p.parent.mkdir(parents=True, exist_ok=True)
+    p.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path_for(p)
     try:
         yield tmp

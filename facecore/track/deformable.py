@@ -160,8 +160,7 @@ class DeformableModel:
             out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
         return out
 
-    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03,
-                   resample: bool = True) -> "SurfacePoints":
+    def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03) -> "SurfacePoints":
         """17 pose-dependent jaw landmark points on the face outline, moving continuously with the pose.
 
         A jaw landmark lies on the outline of the face in the image, so among its candidate vertices
@@ -180,8 +179,6 @@ class DeformableModel:
         c = (c[:, :2] / np.maximum(c[:, 2:3], 1e-6)).mean(axis=0)
         tri, bary = self._jaw_outline(p, c, tau)
         outline = SurfacePoints(tri, bary)
-        if not resample:
-            return outline
         # The iBUG/dlib jaw points are evenly spaced along the outline (dlib's mean shape: arc-length fractions
         # j/16); the model's candidate sets are not (some slide towards the chin). Re-place the 17 points at
         # equal arc length along the projected outline polyline, each a blend of its two neighbouring outline

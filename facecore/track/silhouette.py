@@ -1,10 +1,11 @@
 """Silhouette features: outer contour of the rendered model matched to image edges by a 1-D normal search.
 
 Steps (thesis): render the mesh map of the model at the current pose (``facecore.track.meshmap``), binarise
-it, extract the outer contour, sample it with a fixed step (``step_px`` image pixels), map every sample back to
-the nearest vertex of the triangle under it, drop samples whose vertex is on the artificial contour (neck cut,
-scalp, ears) or is not a silhouette candidate, and search the image along the contour normal (+-``search_px``)
-for the strongest intensity edge. Each match is a 2D-3D correspondence vertex <-> image point.
+it, extract the outer contour, sample it with a fixed step (``step_px`` image pixels), drop samples whose nearest
+vertex of the triangle under them is on the artificial contour (neck cut, scalp, ears) or is not a silhouette
+candidate, and search the image along the contour normal (+-``search_px``) for the strongest intensity edge. Each
+match is a 2D-3D correspondence: the surface point under the sample (barycentric in its projected triangle) <->
+the image edge point.
 Units: image pixels; vertices of the tracker's model.
 """
 
@@ -21,7 +22,7 @@ from .meshmap import MeshMap
 
 @dataclass
 class SilhouetteMatches:
-    points: SurfacePoints  # vertices on the contour
+    points: SurfacePoints  # the surface points under the contour samples
     uv: np.ndarray  # (N, 2) matched image edge positions, px
     model_uv: np.ndarray  # (N, 2) contour sample positions of the model, px
     normal: np.ndarray  # (N, 2) outward unit normals
@@ -63,23 +64,21 @@ def contour_samples(mm: MeshMap, step_px: float = 6.0):
 
 
 def _nearest_vertices(mm: MeshMap, model: DeformableModel, p: np.ndarray, tri: np.ndarray):
-    """For contour samples ``p`` (N, 2) px on triangles ``tri`` (N,): the triangles' vertex ids (N, 3), the
-    nearest of them in the image (N,), and whether that vertex is a silhouette candidate off the artificial
-    contour (N,) bool."""
+    """For contour samples ``p`` (N, 2) px on triangles ``tri`` (N,): the triangles' vertex ids (N, 3) and whether
+    the nearest of them in the image is a silhouette candidate off the artificial contour (N,) bool."""
     tv = model.triangles[tri]
     d = np.linalg.norm(mm.uv[tv] - p[:, None, :], axis=2)
     vert = tv[np.arange(len(tv)), np.argmin(d, axis=1)]
     allowed = np.zeros(model.n_vertices, bool)
     allowed[model.silhouette_vertices] = True
     allowed &= ~model.artificial
-    return tv, vert, allowed[vert]
+    return tv, allowed[vert]
 
 
 def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, step_px: float = 6.0,
-                     search_px: float = 8.0, min_strength: float = 6.0,
-                     surface_points: bool = True) -> SilhouetteMatches:
+                     search_px: float = 8.0, min_strength: float = 6.0) -> SilhouetteMatches:
     """Silhouette correspondences in the grey image ``gray`` (H, W) uint8 for the mesh map ``mm``; the 3D side of
-    a match is the surface point under the contour sample (``surface_points``) or its nearest vertex."""
+    a match is the surface point under the contour sample."""
     p, nrm, tri = contour_samples(mm, step_px)
     empty = SilhouetteMatches(SurfacePoints.vertices([]), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
                               np.zeros(0))
@@ -87,14 +86,14 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     if not ok.any():
         return empty
     p, nrm, tri = p[ok], nrm[ok], tri[ok]
-    tv, vert, keep = _nearest_vertices(mm, model, p, tri)
+    tv, keep = _nearest_vertices(mm, model, p, tri)
     # the image border is not an edge of the face
     H, W = gray.shape[:2]
     margin = search_px + 2
     keep &= (p[:, 0] > margin) & (p[:, 0] < W - 1 - margin) & (p[:, 1] > margin) & (p[:, 1] < H - 1 - margin)
     if not keep.any():
         return empty
-    p, nrm, vert, tv_keep = p[keep], nrm[keep], vert[keep], tv[keep]
+    p, nrm, tv_keep = p[keep], nrm[keep], tv[keep]
     L = max(2, int(np.ceil(search_px)))
     t = np.arange(-L, L + 1, dtype=np.float32)
     xs = (p[:, 0:1] + nrm[:, 0:1] * t).astype(np.float32)
@@ -113,10 +112,7 @@ def match_silhouette(gray: np.ndarray, mm: MeshMap, model: DeformableModel, *, s
     # the surface point under the contour sample (barycentric in its projected triangle), so the 2D residual of a
     # match is along the contour normal only; the nearest vertex instead adds its tangential offset from the
     # sample (several px on the tracking mesh) to every residual
-    if surface_points:
-        pts = _surface_points(mm, tv_keep[good], p[good])
-    else:
-        pts = SurfacePoints.vertices(vert[good])
+    pts = _surface_points(mm, tv_keep[good], p[good])
     return SilhouetteMatches(pts, uv[good], p[good], nrm[good], strength[good], int(len(good)))
 
 
