@@ -98,6 +98,7 @@ def run(args) -> int:
 
     from facecore import paths
     from facecore.cli import UserError
+    from facecore.track.confidence import LOW_CONFIDENCE
     from facecore.track.driver import track_to_file
     from facecore.track.trackfile import Track
 
@@ -139,6 +140,6 @@ def run(args) -> int:
             paths.atomic_write(args.json, json.dumps(Track.load(out).to_json_dict()) + "\n")
     except (OSError, ValueError) as exc:
         raise UserError(str(exc) if str(args.json) in str(exc) else f"{args.json}: {exc}") from exc
-    print(f"{out}: {tr.n_frames} frames, {100 * tr.usable_fraction:.1f} % tracked with confidence >= 0.35, "
+    print(f"{out}: {tr.n_frames} frames, {100 * tr.usable_fraction:.1f} % tracked with confidence >= {LOW_CONFIDENCE}, "
           f"focal {tr.focal_px:.1f} px ({tr.meta['camera']['focal_source']})", file=sys.stderr)
     return 0

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from facecore.track.confidence import LOW_CONFIDENCE
+
 from .align import DEFAULT_SIZE, align, yaw_proxy
 
 __all__ = ["FaceSample", "SampleSet", "RecognizeError", "RollSearch", "video_samples", "image_samples",
@@ -220,7 +222,7 @@ class RollSearch:
 
 
 def video_samples(path, *, start: int = 0, stop: int | None = None, step: int = 3,
-                  source: str = "tracker", min_confidence: float = 0.35, size: int = DEFAULT_SIZE,
+                  source: str = "tracker", min_confidence: float = LOW_CONFIDENCE, size: int = DEFAULT_SIZE,
                   predictor=None, allow_empty: bool = False) -> SampleSet:
     """Aligned faces of the trusted frames among every ``step``-th frame of ``[start, stop)``.
 

@@ -32,6 +32,8 @@ import numpy as np
 
 from facecore.paths import atomic_output, check_output
 
+from .confidence import LOW_CONFIDENCE
+
 FORMAT_VERSION = 1
 MAX_IMAGE_SIDE = 1 << 16  # pixels
 # Model coefficients are in units of the model's basis (a unit = one basis step); values this large are corrupt data
@@ -108,8 +110,9 @@ class Track:
     def status_names(self) -> list[str]:
         return [STATUS_NAMES[int(s)] for s in self.status]
 
-    def usable(self, min_confidence: float = 0.35) -> np.ndarray:
-        """(F,) bool: frames with a pose and confidence >= ``min_confidence``."""
+    def usable(self, min_confidence: float = LOW_CONFIDENCE) -> np.ndarray:
+        """(F,) bool: frames with a pose and confidence >= ``min_confidence`` (default: the tracker's flag
+        threshold, ``facecore.track.confidence.LOW_CONFIDENCE``)."""
         ok = np.isin(self.status, (STATUS_CODES["ok"], STATUS_CODES["reinit"]))
         return ok & (self.confidence >= min_confidence) & np.isfinite(self.quaternion).all(axis=1)
 
@@ -326,7 +329,7 @@ class TrackSummary:
 
     path: Path
     n_frames: int
-    n_usable: int  # frames that ``Track.usable()`` (confidence >= 0.35) keeps
+    n_usable: int  # frames that ``Track.usable()`` (confidence >= LOW_CONFIDENCE) keeps
     focal_px: float
     meta: dict
 
