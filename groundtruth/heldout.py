@@ -20,11 +20,10 @@ field and its mirror image ``M d_i``), so a sample of it is::
 
 (the clip is MakeHuman's slider range; it is almost never active). ``tau`` = ``TAU_MACRO`` = 0.12 for the macros,
 as in the build, but ``PERFORMER_TAU_LOCAL`` = 0.3 for the local sliders instead of the build's 0.07: the build's
-0.07 spreads the local prior over 252 sliders (whole-head RMS of its local part 2.1 mm, mostly from big sliders
-such as head-scale-* and forehead-nubian-*); 35 held-out sliders at 0.07 leave a performer too close to what the
-basis explains to test anything. Matching the local prior's energy on the 35 held-out sliders would need 0.41
-(2.5-sigma draws then reach full slider values); 0.3 is the documented compromise [D] (``python -m groundtruth.heldout
-SEEDS`` prints each performer's offset from the mean head and residual outside the basis). ``scale`` multiplies all taus;
+0.07 spreads the local prior over 252 sliders, and 35 held-out sliders at 0.07 leave a performer too close to what
+the basis explains to test anything; 0.3 is a compromise between that and full slider values, documented with its
+figures in ``groundtruth/README.md`` [D] (``python -m groundtruth.heldout SEEDS`` prints each performer's offset
+from the mean head and residual outside the basis). ``scale`` multiplies all taus;
 ``heldout_identity(seed, scale=0.07 / 0.3)`` is *not* the build's prior either, because the macros are scaled too.
 
 Results are cached in ``facecore.paths.cache_dir("heldout")``: the normalised fields (one file) and each

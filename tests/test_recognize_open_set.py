@@ -135,8 +135,8 @@ def test_three_people_recognised_and_strangers_rejected(data, tmp_path, capsys):
     rej_mean = sum(r.performer == UNKNOWN for r in rej)
     rej_vote = sum(r.vote == UNKNOWN for r in rej)
     print(f"segments right {mean_ok}/{n} (mean), {vote_ok}/{n} (vote); stills rejected {rej_mean}/13, {rej_vote}/13")
-    # at most one segment wrong (measured: carphone 80-99, the tilted-head stretch with 8 trusted
-    # frames, goes to "unknown" by both fusions); bench_recognize's 35-segment protocol gives the rate
+    # at most one segment wrong (carphone 80-99, the tilted-head stretch, has few trusted frames);
+    # bench_recognize's 35-segment protocol gives the rate
     assert mean_ok >= n - 1 and vote_ok >= n - 1
     assert rej_mean >= 0.85 * 13 and rej_vote >= 0.85 * 13
     # saved and loaded, the CLI answers the same, and a clip without a trusted face gets a reason
@@ -182,8 +182,7 @@ def test_other_recognisers_work_on_the_same_data(data, kw):
     right = sum(g.recognise(tracked[c].subset(a, b)).performer == w for c, a, b, w in PROBES)
     print(kw, f"{right}/{len(PROBES)} segments right (mean-distance fusion)")
     # they must work (well above the 1-in-4 of guessing among 3 people + unknown); which one wins is
-    # bench_recognize's business (nn-corr measured 20/26 here: normalised correlation in the whitened
-    # subspace loses to Euclidean)
+    # bench_recognize's business (normalised correlation in the whitened subspace loses to Euclidean)
     assert right >= 0.6 * len(PROBES), (kw, right)
     if kw.get("classifier") == "src":
         r = g.recognise(tracked["cap12"].subset(700, 780))
