@@ -208,14 +208,6 @@ class Landmarks:
     fixed_bary: np.ndarray
 
 
-def _normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, tris[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-
-
 @functools.lru_cache(maxsize=4)
 def _read(path: str) -> dict:
     p = Path(path)

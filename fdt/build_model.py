@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from facecore.transfer.geometry import vertex_normals
 from fdt import meshops as mo
 from fdt.decimate import decimate
 from fdt.source import WHEEL_SHA256, WHEEL_SPEC, Source, SourceError, fetch_wheel
@@ -240,7 +241,7 @@ class Builder:
         self.tri_uv = obj.uvs[split(obj.quad_uv[hq])]  # (F,3,2)
         self.quads = quads
         # winding: normals must point away from the head's interior
-        n = mo.vertex_normals(self.mean, self.tris)
+        n = vertex_normals(self.mean, self.tris)
         centre = self.mean.mean(0)
         outward = np.mean(np.sum(n * (self.mean - centre), 1) > 0)
         if outward < 0.5:
@@ -257,7 +258,7 @@ class Builder:
         self.vertex_uv = np.zeros((len(hv), 2))
         self.vertex_uv[self.tris.reshape(-1)] = self.tri_uv.reshape(-1, 2)
         self.nb = mo.vertex_neighbours(self.tris, len(hv))
-        self.normals = mo.vertex_normals(self.mean, self.tris)
+        self.normals = vertex_normals(self.mean, self.tris)
 
     def to_mm(self, p_dm: np.ndarray) -> np.ndarray:
         return (np.asarray(p_dm, float) - self.origin_dm) * 100.0

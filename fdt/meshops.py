@@ -1,5 +1,5 @@
 """Small triangle-mesh utilities for the model build (NumPy only): triangulation, edges, boundary loops,
-rings, normals. All functions are unit-agnostic."""
+rings. All functions are unit-agnostic."""
 
 from __future__ import annotations
 
@@ -76,14 +76,6 @@ def grow(seed: np.ndarray, nb: list[set[int]], rings: int) -> np.ndarray:
         front = {j for i in front for j in nb[i]} - cur
         cur |= front
     return np.array(sorted(cur), np.int64)
-
-
-def vertex_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, tris[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
 def closest_point_on_triangles(p: np.ndarray, v: np.ndarray, tris: np.ndarray) -> tuple[int, np.ndarray, float]:
