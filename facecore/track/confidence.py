@@ -22,22 +22,14 @@ from .robust import DEFAULT_T, rho
 LOW_CONFIDENCE = 0.35
 
 
-def confidence(r2: np.ndarray, T: float = DEFAULT_T, weights: np.ndarray | None = None) -> float:
-    """Confidence in (0, 1] from squared normalised residuals ``r2`` (N,); 0.0 when N == 0.
-
-    ``weights`` (N,) give a weighted mean of rho (None = plain mean). Non-finite residuals count as outliers.
-    """
+def confidence(r2: np.ndarray, T: float = DEFAULT_T) -> float:
+    """Confidence in (0, 1] from squared normalised residuals ``r2`` (N,); 0.0 when N == 0. Non-finite residuals
+    count as outliers."""
     r2 = np.asarray(r2, dtype=np.float64)
     if r2.size == 0:
         return 0.0
     r2 = np.where(np.isfinite(r2), r2, np.inf)
-    rr = rho(r2, T)
-    if weights is None:
-        m = float(rr.mean())
-    else:
-        w = np.asarray(weights, dtype=np.float64)
-        m = float((rr * w).sum() / max(w.sum(), 1e-12))
-    return float(np.exp(-m))
+    return float(np.exp(-float(rho(r2, T).mean())))
 
 
 def image_support(attempted: int, matched: int, min_fraction: float) -> float:

@@ -206,15 +206,12 @@ def project(R, T, X, focal_px, cx, cy) -> np.ndarray:
     return np.stack([focal_px * Xc[:, 0] / z + cx, focal_px * Xc[:, 1] / z + cy], axis=1)
 
 
-def robust_cost(R, T, X, uv, camera, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, weights=None):
+def robust_cost(R, T, X, uv, camera, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM):
     """Sum of rho(normalised squared residuals) and the per-point squared normalised residuals."""
     pr = project(R, T, X, camera.focal_px, camera.cx, camera.cy)
     r2 = normalised_sq(pr - uv, unit_px(camera.focal_px, T[2], unit_mm))
     r2 = np.where(np.isfinite(r2), r2, np.inf)
-    rr = rho(r2, T_rho)
-    if weights is not None:
-        rr = rr * weights
-    return float(rr.sum()), r2
+    return float(rho(r2, T_rho).sum()), r2
 
 
 #: Early end of ``refine_pose``: a step below 1e-5 rad and 0.005 mm ends it, instead of damping tiny non-improving

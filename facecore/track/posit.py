@@ -65,8 +65,7 @@ def posit_batch(X: np.ndarray, xn: np.ndarray, iters: int = 12) -> tuple[np.ndar
     return Rm, T, ok
 
 
-def solve_pnp(X, uv, camera, *, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, robust: bool = True,
-              iters: int = 20):
+def solve_pnp(X, uv, camera, *, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, iters: int = 20):
     """Pose from >= 4 non-coplanar 2D-3D correspondences without a prior: POSIT, then LM refinement.
 
     A second start from a frontal pose at the POSIT depth guards against POSIT's mirror ambiguity; the result with
@@ -92,7 +91,7 @@ def solve_pnp(X, uv, camera, *, T_rho=DEFAULT_T, unit_mm=DEFAULT_UNIT_MM, robust
     for Rst, Tst in starts:
         # a non-robust pass first pulls a poor start into the basin, then the robust one
         R1, T1, _, _ = refine_pose(Rst, Tst, X, uv, camera, robust=False, iters=iters, unit_mm=unit_mm)
-        res = refine_pose(R1, T1, X, uv, camera, robust=robust, T_rho=T_rho, unit_mm=unit_mm, iters=iters)
+        res = refine_pose(R1, T1, X, uv, camera, T_rho=T_rho, unit_mm=unit_mm, iters=iters)
         c, _ = robust_cost(res[0], res[1], X, uv, camera, T_rho, unit_mm)
         if res[1][2] > 0 and (best is None or c < best[0]):
             best = (c, res)

@@ -44,7 +44,7 @@ def _score(R, T, X, uv, camera, T_rho, unit_mm):
 
 
 def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=None, T_rho=DEFAULT_T,
-                unit_mm=DEFAULT_UNIT_MM, refine_iters: int = 10, prior=None, reference=None,
+                unit_mm=DEFAULT_UNIT_MM, refine_iters: int = 10, reference=None,
                 max_rotation_change_deg: float = 60.0, max_facing: float = 0.3) -> RansacResult:
     """Robust pose from correspondences with gross outliers; see the module docstring.
 
@@ -84,6 +84,6 @@ def ransac_pose(X, uv, camera, *, n_hypotheses: int = 64, candidates=(), rng=Non
     scores = _score(R_all, T_all, X, uv, camera, T_rho, unit_mm)
     best = int(np.argmin(scores))
     R, T, inl, r2 = refine_pose(R_all[best], T_all[best], X, uv, camera, T_rho=T_rho, unit_mm=unit_mm,
-                                iters=refine_iters, prior=prior)
+                                iters=refine_iters)
     score = float(rho(r2, T_rho).sum())
     return RansacResult(R, T, inl, score, len(R_all), best >= n_rand)

@@ -162,34 +162,15 @@ def _default_predictor():
     return ShapePredictor.load()
 
 
-class _HaarDetector:
-    """OpenCV Haar frontal-face detection, boxes mapped roughly to dlib's convention (left, top, right, bottom)."""
-
-    def __init__(self):
-        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
-        self.cc = cv2.CascadeClassifier(path)
-        if self.cc.empty():
-            raise RuntimeError(f"cannot load the Haar cascade {path}")
-
-    def __call__(self, gray):
-        min_side = max(24, int(0.12 * min(gray.shape[:2])))
-        r = self.cc.detectMultiScale(gray, scaleFactor=1.1, minNeighbors=5, minSize=(min_side, min_side))
-        out = []
-        for x, y, w, h in (r if len(r) else []):
-            out.append([x + 0.06 * w, y + 0.16 * h, x + 0.94 * w, y + 1.04 * h])
-        return out
-
-
 def _default_detector():
-    """The landmark front-end's Haar detector (dlib-convention boxes) when present, else our own Haar mapping."""
-    try:
-        from facecore.landmarks.detect import FaceDetector
-    except ImportError:
-        return _HaarDetector()
+    """The landmark front end's Haar detector (``facecore.landmarks.detect``): grey image -> its faces' boxes, dlib
+    convention ``[left, top, right, bottom]`` px."""
+    from facecore.landmarks.detect import FaceDetector
+
     det = FaceDetector()
 
     def run(gray):
-        return [np.asarray(getattr(d, "box", d), float).ravel()[:4] for d in det.detect(gray)]
+        return [np.asarray(d.box, float).ravel()[:4] for d in det.detect(gray)]
 
     return run
 
@@ -367,10 +348,10 @@ class Tracker:
         return tracked
 
     # ------------------------------------------------------------------ results
-    def _lost(self, index, time, timings, status="lost") -> FrameResult:
+    def _lost(self, index, time, timings) -> FrameResult:
         self.smoother.reset()
         nan = np.full
-        return FrameResult(index, time, status, 0.0, nan(4, np.nan), nan(3, np.nan), nan(3, np.nan),
+        return FrameResult(index, time, "lost", 0.0, nan(4, np.nan), nan(3, np.nan), nan(3, np.nan),
                            self.camera.focal_px, self.identity.copy(), nan(self.model.k_exp, np.nan),
                            nan((68, 2), np.nan), timings=timings)
 
