@@ -68,11 +68,10 @@ class TransferResult:
         }
 
 
-def transfer(target_V, target_tris, target_lm, model=None, fdt=None, weights=None, icp: bool = True,
-             ranges: dict | None = None, smooth: int = deform.SMOOTH_STEPS, detected: bool = False) -> TransferResult:
+def transfer(target_V, target_tris, target_lm, model=None, fdt=None, detected: bool = False) -> TransferResult:
     """Register, measure, transfer and build the keys for the target mesh ``(target_V (n,3), target_tris (m,3))``
     with 68 landmarks ``target_lm`` (68,3, NaN rows = unknown) in the target's frame and unit; ``detected``: they
-    come from :func:`facecore.transfer.landmarks.detect` (default weights ``DETECTED_WEIGHTS``, see
+    come from :func:`facecore.transfer.landmarks.detect` (then weighted by ``DETECTED_WEIGHTS``, see
     :func:`facecore.transfer.register.register`)."""
     from facecore import fdt as _fdt
     from facecore import model as _model
@@ -80,13 +79,15 @@ def transfer(target_V, target_tris, target_lm, model=None, fdt=None, weights=Non
     model = model or _model.load()
     fdt = fdt or _fdt.load()
     V = np.asarray(target_V, float)
-    if detected and weights is None:
+    if detected:
         from .landmarks import DETECTED_WEIGHTS as weights
-    reg = register.register(model, V, target_lm, weights=weights, icp=icp, detected=detected)
+    else:
+        weights = None
+    reg = register.register(model, V, target_lm, weights=weights, detected=detected)
     corr = deform.correspond(model, reg, V, np.asarray(target_tris, np.int64))
     fp = fapu.measure(model, fdt, reg)
-    ft = deform.FieldTransfer(model, reg, corr, np.asarray(target_tris, np.int64), smooth)
-    ks = keys.build(model, fdt, ft, fp, ranges if ranges is not None else keys.key_ranges(model, fdt))
+    ft = deform.FieldTransfer(model, reg, corr, np.asarray(target_tris, np.int64), deform.SMOOTH_STEPS)
+    ks = keys.build(model, fdt, ft, fp, keys.key_ranges(model, fdt))
     near = corr.distance_mm[corr.weight > 0.999]
     return TransferResult(reg=reg, corr=corr, fapu=fp, keys=ks, surface_residual_mm=near,
                           model_tri=getattr(ft, "model_tri", None))
