@@ -77,11 +77,11 @@ class AvatarSpec:
         return self.parts[0]
 
 
-def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> AvatarSpec:
+def build_spec(model, fdt, source: str = "") -> AvatarSpec:
     """Arrays of the demo avatar from a head model and an FDT (duck-typed, see the module docstring).
 
-    ``key_ranges`` FAP -> (lower, upper) key units the FAP keys are built for; default: :func:`whole_key_ranges`
-    for a head model with lid/mouth loops and feature points, else the FDT ranges (the synthetic stand-in).
+    The FAP keys are built for the key ranges of :func:`whole_key_ranges` for a head model with lid/mouth loops
+    and feature points, else for the FDT ranges (the synthetic stand-in).
     The FAP keys' basis: :func:`avatar_key_basis` (``jaw_relative`` for such a head model, else plain)."""
     mean = np.asarray(model.mean, dtype=np.float64)
     if fdt is None:  # no FDT yet: ARKit-named keys only
@@ -94,7 +94,8 @@ def build_spec(model, fdt, source: str = "", key_ranges: dict | None = None) -> 
         raise ValueError(f"FDT basis {basis.shape} does not fit the head model's {len(mean)} vertices "
                          f"and {len(ids)} FAPs")
     key_basis = avatar_key_basis(model, ids)
-    if ids and key_ranges is None and hasattr(model, "loops") and hasattr(model, "fp"):
+    key_ranges = None
+    if ids and hasattr(model, "loops") and hasattr(model, "fp"):
         key_ranges = cached_whole_key_ranges(model, fdt, key_basis)
     basis = key_basis.key_fields(ids, basis)
     if key_ranges:
