@@ -170,7 +170,7 @@ def _object_head_target(meshes, objs):
 
 
 def apply_input(info, mapping, targets: Targets, options: M.Options | None = None, ranges=None,
-                scene_start: int = 1, action_name: str | None = None, set_scene_range: bool = False,
+                scene_start: int = 1, set_scene_range: bool = False,
                 retime: bool = False):
     """Evaluate ``mapping`` on ``info`` and write the Action. Returns ``(ApplyReport, Evaluation)``.
 
@@ -186,10 +186,9 @@ def apply_input(info, mapping, targets: Targets, options: M.Options | None = Non
     ev = m.evaluate(info.clip, ranges, head_quaternion=info.head_quaternion, options=options, head_translation=t,
                     head_reference=info.head_reference)
     scene = bpy.context.scene
-    name = action_name or f"facecore_{info.clip.name}"
     report = animation.apply_evaluation(ev, meshes=targets.meshes, armature=targets.armature,
                                         head_object=targets.head_object, scene=scene, scene_start=scene_start,
-                                        retime=retime, action_name=name)
+                                        retime=retime, action_name=f"facecore_{info.clip.name}")
     if set_scene_range:
         scene.frame_start = int(round(report.frame_start))
         scene.frame_end = int(round(report.frame_end))
