@@ -4,7 +4,7 @@ A diagnostic, from the cached peers (``bench/fidelity.py``)::
 
     .venv/bin/python bench/smile_ceiling.py [--clips cap13,cap12]
 
-Per clip it compares four sets of 68 points (those of ``bench/mouth_chain.py``, whose tracker run it shares): dlib's
+Per clip it compares sets of 68 points (those of ``bench/mouth_chain.py``, whose tracker run it shares): dlib's
 per-frame detection (the peer), the tracker's landmark cascade, the frame's fit (the fitted expression at the fitted
 pose) and the tracked landmarks. Each set's points lose the rigid head pose (:func:`head_offsets`): PnP of the set's
 own rigid points (the peers' ``rigid`` list) on the peers' generic 68-point face, then every point's offset from the
@@ -19,8 +19,13 @@ is not learned from a peer: a set that scores low here has lost the smile before
 same for three small cue sets (corners only; corners and the lip mid-points 51, 57, 62, 66; the upper lip's
 heights) and, unlearned, the Pearson r of single cues: the mouth width, each corner's lift above the inner lip
 middle (62/66) against that side's smile (p54 = the performer's left corner, mouthSmileLeft, on a video that is not
-mirrored), and the upper inner lip's height (62). MediaPipe's weights are the regression's target for this
-measurement only; nothing in facecore is fitted to them.
+mirrored), and the upper inner lip's height (62). MediaPipe's own 68 points (its mesh vertices of the peers' table
+``face68.MP_FOR_DLIB68``) are a fifth set: what the method reaches on the landmarks the smile weights were computed
+from. Last, in 2D (:func:`heights`: each set's own outer-eye-corner frame, unit their distance, up positive), how
+far the nose base p33, the upper lip p51 above p33, and each mouth corner rise from rest to smile (frames split as in
+``bench/mouth_chain.py``) and their r with MediaPipe's smile: a smile's upper-lip raise seen from the nose base,
+and whether the corners themselves rise. MediaPipe's weights are the regression's target for this measurement only;
+nothing in facecore is fitted to them.
 Frames: those where the tracker is usable (confidence >= ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68
 points, and both peers found the face.
 """
@@ -34,8 +39,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "peers"))
 
 import fidelity  # noqa: E402
+from face68 import MP_FOR_DLIB68  # noqa: E402
 
 TRAIN = ("cap12", "cap13")
 MOUTH = tuple(range(48, 68))
@@ -108,7 +115,8 @@ def held_out_r(train: list, test: tuple) -> float:
 
 @functools.lru_cache(maxsize=None)
 def clip_sets(name: str):
-    """(smile (F, 2) MediaPipe's [left, right], {set name: (F, 68, 2) head-frame offsets}) of one clip."""
+    """(smile (F, 2) MediaPipe's [left, right], {set name: (F, 68, 2) head-frame offsets}, {set name: (F, 68, 2)
+    image points px}) of one clip."""
     import mouth_chain
 
     path = fidelity.clip_path(name)
@@ -125,9 +133,11 @@ def clip_sets(name: str):
     smile = np.stack([pe["mp_blendshapes"][fr, mpn.index(c)] for c in SMILES], axis=1).astype(np.float64)
     W, H, f = int(pe["width"]), int(pe["height"]), float(pe["focal_px"])
     K = np.array([[f, 0, (W - 1) / 2.0], [0, f, (H - 1) / 2.0], [0, 0, 1.0]])  # the peers' camera
-    pts = {"dlib (peer)": pe["dlib_landmarks"][fr].astype(np.float64), "cascade": np.array([r[2] for r in rows]),
+    mp = pe["mp_landmarks"][fr].astype(np.float64)
+    pts = {"MediaPipe": np.stack([mp[:, list(ix)].mean(axis=1) for ix in MP_FOR_DLIB68], axis=1),
+           "dlib (peer)": pe["dlib_landmarks"][fr].astype(np.float64), "cascade": np.array([r[2] for r in rows]),
            "fit": np.array([r[6] for r in rows]), "tracked": np.array([r[3] for r in rows])}
-    return smile, {k: head_offsets(P, pe["face68_mm"], pe["rigid"], K) for k, P in pts.items()}
+    return smile, {k: head_offsets(P, pe["face68_mm"], pe["rigid"], K) for k, P in pts.items()}, pts
 
 
 def single_cues(D: np.ndarray, smile: np.ndarray) -> dict:
@@ -140,8 +150,19 @@ def single_cues(D: np.ndarray, smile: np.ndarray) -> dict:
             "lip 62 up": fidelity.pearson(D[:, 62, 1], s)}
 
 
+def heights(P: np.ndarray) -> np.ndarray:
+    """(F, 4) of image points ``P`` (F, 68, 2) in their own outer-eye-corner frame (origin the mid-point of p36 and
+    p45, x towards p45, unit their distance, up positive): the nose base p33's height, the upper lip p51's height
+    above p33, and the heights of the corners p48 and p54."""
+    a, b = P[:, 36], P[:, 45]
+    ex = (b - a) / np.linalg.norm(b - a, axis=1)[:, None]
+    up = np.stack([ex[:, 1], -ex[:, 0]], axis=1)  # x rotated a quarter turn towards image up (y grows downwards)
+    h = ((P - 0.5 * (a + b)[:, None]) * up[:, None]).sum(-1) / np.linalg.norm(b - a, axis=1)[:, None]
+    return np.stack([h[:, 33], h[:, 51] - h[:, 33], h[:, 48], h[:, 54]], axis=1)
+
+
 def chain(name: str) -> str:
-    smile, sets = clip_sets(name)
+    smile, sets, images = clip_sets(name)
     others = [c for c in TRAIN if c != name]
     if not others:
         raise ValueError(f"{name}: no other clip of {TRAIN} to learn the read-out on")
@@ -161,6 +182,18 @@ def chain(name: str) -> str:
         sc = single_cues(D, smile)
         lines.append(f"  {k:12s} " + " ".join(f"{c:>26s}" for c in cells[:-1]) + f" {cells[-1]:>19s} | "
                      + ", ".join(f"{v:+.2f}" for v in sc.values()))
+    s = smile.mean(axis=1)
+    hi = s > max(np.percentile(s, 90), fidelity.IDLE_MP)
+    lo = s < np.percentile(s, 30)
+    lines.append(f"  2D heights in each set's eye frame, smile minus rest ({hi.sum()} / {lo.sum()} frames) and (r with "
+                 f"MediaPipe's smile; corners with their side's)")
+    lines.append(f"  {'points':12s} {'nose base p33':>16s} {'p51 above p33':>16s} {'corner p48':>16s} {'corner p54':>16s}")
+    for k, P in images.items():
+        h = heights(P)
+        d = h[hi].mean(axis=0) - h[lo].mean(axis=0)
+        r = [fidelity.pearson(h[:, 0], s), fidelity.pearson(h[:, 1], s), fidelity.pearson(h[:, 2], smile[:, 1]),
+             fidelity.pearson(h[:, 3], smile[:, 0])]
+        lines.append(f"  {k:12s} " + " ".join(f"{f'{a:+.3f} ({b:+.2f})':>16s}" for a, b in zip(d, r)))
     return "\n".join(lines)
 
 

@@ -222,6 +222,21 @@ def test_smile_ceiling_head_offsets_undo_the_pose():
     np.testing.assert_allclose(D, np.broadcast_to(want, D.shape), atol=2e-3)
 
 
+def test_smile_ceiling_heights_in_the_eye_frame():
+    """bench/smile_ceiling.py's 2D heights: nose base, upper lip above it, corners, up positive in units of the outer
+    eye-corner distance; a rolled, scaled copy reads the same."""
+    import smile_ceiling
+
+    P = np.zeros((1, 68, 2))
+    P[0, 36], P[0, 45] = (100.0, 100.0), (200.0, 100.0)
+    P[0, 33], P[0, 51] = (150.0, 160.0), (150.0, 175.0)  # nose base 60 px below the eye line, upper lip 15 px lower
+    P[0, 48], P[0, 54] = (120.0, 180.0), (180.0, 170.0)
+    np.testing.assert_allclose(smile_ceiling.heights(P)[0], [-0.6, -0.15, -0.8, -0.7], atol=1e-12)
+    a = np.radians(-25.0)
+    Rm = 1.5 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    np.testing.assert_allclose(smile_ceiling.heights(P @ Rm.T + [7.0, 3.0]), smile_ceiling.heights(P), atol=1e-12)
+
+
 def test_smile_ceiling_held_out_r_tells_a_shared_read_out_from_none():
     """bench/smile_ceiling.py's read-out: a linear relation shared by two clips is found on the held-out one; a target
     that the features do not carry is not."""
@@ -309,7 +324,9 @@ _SMILE = ("cap13: the landmark cascade widens the mouth at a smile as much as dl
           "releasing them and into units that part the lips; and the fit keeps little of the performer's left corner "
           "motion that the cascade sees, so the corner FAPs of that side hardly move and no FAP -> ARKit reading "
           "finds the smile there; bench/mouth_chain.py measures both, per corner; bench/smile_ceiling.py: a read-out "
-          "learned on cap12 follows cap13's smile from the cascade's mouth points, not from the fit's (item 3)")
+          "learned on cap12 follows cap13's smile from the cascade's mouth points, not from the fit's; the cue that "
+          "carries it is the upper lip rising from the nose base (the corners themselves rise little, in MediaPipe's "
+          "own points too), which the fit turns into a nose base rising with the lip (item 3)")
 _MEDR = "most ARKit channels do not follow MediaPipe's (item 3)"
 _AFTER = "pose motion after offset removal not <= 1.2 deg and below dlib+PnP's (item 2/4)"
 # (clip, metric) -> reason: the targets not met (baseline c66c900; rows that have passed since are asserted)
