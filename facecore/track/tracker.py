@@ -139,7 +139,7 @@ class FrameResult:
     focal_px: float
     identity: np.ndarray  # (K_id,)
     expression: np.ndarray  # (K_exp,)
-    landmarks: np.ndarray  # (68, 2) px, the model's landmarks projected
+    landmarks: np.ndarray  # (68, 2) px, the model's landmarks projected, plus the performer's offsets (step 7)
     n_semantic: int = 0
     n_silhouette: int = 0
     n_interest: int = 0

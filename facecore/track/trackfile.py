@@ -8,8 +8,9 @@ landmarks are NaN). Units and frames (see DEVELOPERS.md):
   ``facecore.track.pose`` / DEVELOPERS.md.
 * ``translation`` (F, 3): T in millimetres, camera frame (OpenCV: x right, y down, z forward).
 * ``expression`` (F, K_exp): expression coefficients of the head model (``model.exp_names``).
-* ``identity`` (K_id,): identity coefficients, fitted at initialisation and held.
-* ``landmarks`` (F, 68, 2): the model's 68 landmarks projected into the image, pixels.
+* ``identity`` (K_id,): identity coefficients, fitted at initialisation, refined over the next good frames, then held.
+* ``landmarks`` (F, 68, 2): the reported 68 landmarks, pixels: the model's points projected at the reported pose
+  plus the performer's landmark offsets (``facecore.track.tracker``, step 7).
 * ``confidence`` (F,) in [0, 1]; ``status`` (F,) int codes, see ``STATUS_NAMES``.
 * ``focal_px``: the pinhole focal length used, pixels; principal point at ``(cx, cy)``, pixels.
 * ``gaze`` (F, 2, 2) ``[yaw, pitch]`` radians per eye ``[left, right]`` (MPEG-4 sides: left = the face's own left,
