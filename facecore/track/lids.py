@@ -4,10 +4,10 @@ The frame's fit (``facecore.track.fit``) weighs the twelve eye landmarks against
 silhouette, the interest points and a prior over all expression units, so a lid that closes in 2-3 frames comes
 out only part closed. Here, per eye, the one quantity the landmarks measure well, the lid gap, is matched on its
 own: the gap of the located landmarks (:func:`lid_gap`: mean over the two upper/lower pairs, 37-41 / 38-40 and
-43-47 / 44-46, of the distance along the image normal of the eye's corner line) against the gap of the model's lid points at the
-fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: one signed closure, blink > 0, wide
-< 0) re-solved and every other coefficient held. A gap is a difference of two points of one eye, so a pose or
-brow error that moves the whole eye does not enter it.
+43-47 / 44-46, of the distance along the image normal of the eye's corner line) against the gap of the model's lid
+points at the fitted pose, with the eye's ``eyeBlink*`` and ``eyeWide*`` units (antagonists: one signed closure,
+blink > 0, wide < 0) re-solved and every other coefficient held. A gap is a difference of two points of one eye, so
+a pose or brow error that moves the whole eye does not enter it.
 
 The lid landmarks are the cascade's run a second time, started from its own result (:meth:`LidStage.relocate`):
 started from its mean shape it leaves the lids part way towards the mean opening. The second run skips the
