@@ -52,11 +52,11 @@ from face68 import MP_FOR_DLIB68  # noqa: E402
 LOWPASS = 25  # frames of the box filter that separates the slow part of a residual
 REINIT_WINDOW = 15
 YAW_BINS = (0.0, 5.0, 10.0, 15.0, 25.0, 90.0)
-RIGID_POINTS = (36, 39, 42, 45, 27, 28, 29, 30, 31, 32, 33, 34, 35)
 VIEW_SCALES = (0.0, 0.5, 0.8, 1.0, 1.3)
-#: dlib's rigid points (nose bridge, tip and base, eye corners) for a PnP of MediaPipe's own 2D landmarks at them
-#: (the MediaPipe vertices of each point are the peers' table, face68.MP_FOR_DLIB68) on the peers' generic face
-PNP_POINTS = tuple(range(27, 36)) + (36, 39, 42, 45)
+#: dlib's rigid points (nose bridge, tip and base, eye corners): the landmark-drift figure's points, and those of the
+#: PnP of MediaPipe's own 2D landmarks (the MediaPipe vertices of each point are the peers' table,
+#: face68.MP_FOR_DLIB68) on the peers' generic face
+RIGID_POINTS = tuple(range(27, 36)) + (36, 39, 42, 45)
 RIDGE = 0.1  # ridge weight per frame, on standardised regressors
 R2_BLOCK = 50  # frames per block of the two-fold held-out regression
 MIN_REGRESSOR_STD = 1e-3  # regressors nearly constant on a training fold are dropped
@@ -151,18 +151,18 @@ def binned_median(x: np.ndarray, key: np.ndarray, edges) -> list:
 
 
 def pnp_on_mediapipe_points(pe: dict, fr: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame ``ok``: cv2.solvePnP (SQPNP, then ITERATIVE) of MediaPipe's own 2D landmarks at ``PNP_POINTS`` on
+    """Per frame ``ok``: cv2.solvePnP (SQPNP, then ITERATIVE) of MediaPipe's own 2D landmarks at ``RIGID_POINTS`` on
     the peers' generic 3D face (``face68_mm``) with the peers' pinhole (``focal_px``, image centre): ``(H (F, 3, 3)
     in ``pnp_H``'s frame, T (F, 3) mm)``; identity / (0, 0, 1) elsewhere. What a perspective pose of MediaPipe's
     landmarks gives, to hold against MediaPipe's transformation matrix."""
     import cv2
 
-    obj = np.asarray(pe["face68_mm"], dtype=np.float64)[list(PNP_POINTS)]
+    obj = np.asarray(pe["face68_mm"], dtype=np.float64)[list(RIGID_POINTS)]
     f = float(pe["focal_px"])
     W, H = int(pe["width"]), int(pe["height"])
     K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
     mp = np.asarray(pe["mp_landmarks"], dtype=np.float64)[fr]
-    lm = np.ascontiguousarray(np.stack([mp[:, list(MP_FOR_DLIB68[d])].mean(axis=1) for d in PNP_POINTS], axis=1))
+    lm = np.ascontiguousarray(np.stack([mp[:, list(MP_FOR_DLIB68[d])].mean(axis=1) for d in RIGID_POINTS], axis=1))
     Hs = np.tile(np.eye(3), (len(fr), 1, 1))
     Ts = np.tile([0.0, 0.0, 1.0], (len(fr), 1))
     # pnp_H = L @ pnp_R with one constant L (the runner's change of frame), read off a dlib frame

@@ -102,7 +102,7 @@ def test_pnp_on_mediapipe_points_recovers_a_known_pose():
     for i in range(F):
         Xc = X68 @ Rs[i].T + Ts[i]
         uv = f * Xc[:, :2] / Xc[:, 2:] + [(W - 1) / 2, (H - 1) / 2]
-        for d in pose_drift.PNP_POINTS:
+        for d in pose_drift.RIGID_POINTS:
             mp[i, list(pose_drift.MP_FOR_DLIB68[d])] = uv[d]
     pe = {"face68_mm": X68, "focal_px": f, "width": W, "height": H, "mp_landmarks": mp,
           "dlib_ok": np.ones(F, bool), "pnp_R": Rs, "pnp_H": fidelity.C_FLIP @ Rs}
