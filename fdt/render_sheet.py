@@ -28,12 +28,11 @@ EYE = (245, 245, 245)
 TEETH = (250, 250, 235)
 
 
-def head_meshes(m: fm.HeadModel, shape: np.ndarray, with_helpers: bool = True):
+def head_meshes(m: fm.HeadModel, shape: np.ndarray):
     meshes = [(shape, m.triangles, SKIN)]
-    if with_helpers:
-        for name in ("eye_l", "eye_r", "teeth_upper", "teeth_lower"):
-            v, t = m.helpers[name]
-            meshes.append((v, t, EYE if name.startswith("eye") else TEETH))
+    for name in ("eye_l", "eye_r", "teeth_upper", "teeth_lower"):
+        v, t = m.helpers[name]
+        meshes.append((v, t, EYE if name.startswith("eye") else TEETH))
     return meshes
 
 
