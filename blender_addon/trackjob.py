@@ -115,7 +115,6 @@ class TrackJob:
         self.lines: list[str] = []
         self.error = ""
         self.state = "running"
-        self.started = time.monotonic()
         self._q: queue.Queue = queue.Queue()
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      env={**python_env(), **(env or {})}, bufsize=1)

@@ -260,7 +260,6 @@ class ShapePredictor:
         self._K4 = np.ascontiguousarray(np.stack([K[0], -K[1], K[1], K[0]], axis=1) / ss)
         self._init64 = init.astype(np.float64)
         self._init_mean = self._init64.mean(axis=0)
-        self._init_scale = float(np.sqrt(ss))
         self._cascades = [_Cascade(model, c) for c in range(model.num_cascades)]
         self._lut_everywhere = all(c.lut is not None and c.T > 1 for c in self._cascades)
 

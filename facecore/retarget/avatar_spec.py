@@ -417,7 +417,6 @@ class GeometryCheck:
         V = len(self.rest)
         e = np.concatenate([self.tris[:, [0, 1]], self.tris[:, [1, 2]], self.tris[:, [2, 0]]])
         e = np.unique(np.sort(e, axis=1), axis=0)
-        self.edges = e
         rim = np.zeros(V, bool)
         for k in ("mouth", "eye_l", "eye_r"):
             rim[np.asarray(model.loops[k])] = True
