@@ -35,7 +35,6 @@ from facecore.paths import PACKAGE_DATA, read_package_npz
 
 MODEL_FILE = PACKAGE_DATA / "head_model.npz"
 RESOLUTIONS = ("full", "tracking")
-N_LANDMARKS = 68
 JAW = tuple(range(17))
 INNER = tuple(range(17, 68))
 
