@@ -186,10 +186,6 @@ def _rot3(m) -> np.ndarray:
     return np.array(m.to_3x3().normalized(), dtype=np.float64)
 
 
-def _lin3(m) -> np.ndarray:
-    return np.array(m.to_3x3(), dtype=np.float64)
-
-
 def bone_rest_frame(armature, bone: str) -> np.ndarray:
     """4x4 world matrix of pose bone ``bone`` for an identity pose basis, with its parents as posed now."""
     pb = armature.pose.bones[bone]

@@ -84,14 +84,6 @@ class DeformableModel:
             return base
         return base + np.tensordot(np.asarray(a_exp, float), self.exp_basis, axes=1)
 
-    def clip_expression(self, a_exp: np.ndarray) -> np.ndarray:
-        a = np.asarray(a_exp, dtype=np.float64)
-        if self.exp_lower is not None:
-            a = np.maximum(a, self.exp_lower)
-        if self.exp_upper is not None:
-            a = np.minimum(a, self.exp_upper)
-        return a
-
     def vertex_normals(self, V: np.ndarray) -> np.ndarray:
         """(V, 3) unit area-weighted vertex normals of shape ``V``."""
         tri = self.triangles
@@ -145,21 +137,6 @@ class DeformableModel:
         out.extra["head_model"] = m
         return out
 
-    def jaw_vertices(self, V: np.ndarray, R: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """(17,) pose-dependent jaw landmark vertices: per chain the vertex whose normal is most perpendicular
-        to its viewing ray (closest to the occluding contour). ``X_cam = R X + T``."""
-        n = self.vertex_normals(V) if self._normals_cache is None else self._normals_cache
-        out = np.empty(17, np.int64)
-        for j, chain in enumerate(self.jaw_chains):
-            if len(chain) == 1:
-                out[j] = chain[0]
-                continue
-            nc = n[chain] @ R.T
-            pc = V[chain] @ R.T + T
-            d = pc / np.linalg.norm(pc, axis=1, keepdims=True)
-            out[j] = chain[int(np.argmin(np.abs(np.sum(nc * d, axis=1))))]
-        return out
-
     def jaw_points(self, V: np.ndarray, R: np.ndarray, T: np.ndarray, tau: float = 0.03) -> "SurfacePoints":
         """17 pose-dependent jaw landmark points on the face outline, moving continuously with the pose.
 
@@ -195,8 +172,6 @@ class DeformableModel:
         tri6 = np.concatenate([tri[k], tri[k + 1]], axis=1)
         bary6 = np.concatenate([bary[k] * (1 - alpha)[:, None], bary[k + 1] * alpha[:, None]], axis=1)
         return SurfacePoints(tri6, bary6)
-
-    _normals_cache = None
 
     def _jaw_outline(self, p: np.ndarray, c: np.ndarray, tau: float):
         """``jaw_points``' outline blend: (17, 3) vertex ids and weights of the three candidates of each chain
