@@ -15,6 +15,8 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
+    from facecore.track.confidence import LOW_CONFIDENCE
+
     parser.add_argument("track", metavar="TRACK.npz",
                         help="track file written by 'facecore track'; or an existing clip (.fap/.csv/.json) to "
                              "re-filter, convert, map to ARKit or plot")
@@ -41,8 +43,8 @@ def add_arguments(parser) -> None:
                         help="per-channel offset in FAP units, subtracted before the gain (repeatable)")
     parser.add_argument("--dead-zone", action="append", default=[], metavar="FAP=V",
                         help="per-channel dead zone in FAP units: |value| below V becomes 0 (repeatable)")
-    parser.add_argument("--min-confidence", type=float, default=0.35, metavar="C",
-                        help="frames below this tracker confidence are interpolated (default 0.35)")
+    parser.add_argument("--min-confidence", type=float, default=LOW_CONFIDENCE, metavar="C",
+                        help=f"frames below this tracker confidence are interpolated (default {LOW_CONFIDENCE})")
     parser.add_argument("--ridge", type=float, default=None, metavar="L",
                         help="relative ridge of the FAP least squares (default 1e-4)")
     parser.add_argument("--plot", metavar="CLIP.png", help="write a plot of the main FAP curves")

@@ -45,6 +45,7 @@ from facecore.fap import filter as ffilter
 from facecore.fap import table
 from facecore.fap.clip import N_FAPS, FapClip
 from facecore.fap.solver import DEFAULT_RIDGE, BoxLSQ
+from facecore.track.confidence import LOW_CONFIDENCE
 
 OBSERVABLE_EPS = 1e-9  # mm per FAP unit: an FDT column below this everywhere is unobservable
 
@@ -57,7 +58,7 @@ class EstimateError(ValueError):
 class EstimateOptions:
     neutral: object = "rest"  # "rest", "first", "auto" or (start, end) input frame numbers
     ridge: float = DEFAULT_RIDGE
-    min_confidence: float = 0.35
+    min_confidence: float = LOW_CONFIDENCE
     smooth: ffilter.SmoothSettings | None = field(default_factory=ffilter.SmoothSettings)
     vertex_weights: np.ndarray | None = None  # (V,) solver weights, see facecore.fap.solver
     arkit: bool = False  # also compute ARKit weights (facecore.fap.arkit)

@@ -59,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facecore.fap import table
+from facecore.track.confidence import LOW_CONFIDENCE
 
 N_NEUTRAL = 10  # frames averaged for the "first" neutral, and the fewest the "rest" neutral averages
 WELL_TRACKED = 0.6  # confidence a "well-tracked" frame needs for the "first" neutral
@@ -173,7 +174,7 @@ def _rest_frames(track, usable: np.ndarray, gram: np.ndarray) -> np.ndarray:
 
 
 def choose_neutral_frames(track, method="rest", gram: np.ndarray | None = None,
-                          min_confidence: float = 0.35, name: str = "<track>") -> tuple[np.ndarray, str]:
+                          min_confidence: float = LOW_CONFIDENCE, name: str = "<track>") -> tuple[np.ndarray, str]:
     """Row indices of the neutral frames and the method's name. ``method``: "rest", "first", "auto" or a
     ``(start, end)`` frame range. ``gram`` (K, K) is needed for "rest" (:func:`fap_gram`) and "auto"
     (:func:`expression_gram`)."""
@@ -245,7 +246,7 @@ def open_lids(e_n: np.ndarray, names) -> np.ndarray:
     return out
 
 
-def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float = 0.35,
+def measure_neutral(track, model, fdt=None, method="rest", min_confidence: float = LOW_CONFIDENCE,
                     name: str = "<track>") -> Neutral:
     """Choose the neutral frames of ``track`` and compute S_id (mm, head frame) and the FAPUs on it.
 

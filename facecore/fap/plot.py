@@ -21,6 +21,7 @@ import numpy as np
 
 from facecore.fap import table
 from facecore.fap.clip import FapClip
+from facecore.track.confidence import LOW_CONFIDENCE
 
 PANELS = [
     ("jaw / lower lip", [3, 5], 1.0, ""),
@@ -43,7 +44,7 @@ def _nice_step(span: float, n: int = 4) -> float:
     return 10 * mag
 
 
-def render(clip: FapClip, min_confidence: float = 0.35, width: int = 1600, panel_h: int = 190,
+def render(clip: FapClip, min_confidence: float = LOW_CONFIDENCE, width: int = 1600, panel_h: int = 190,
            title: str | None = None) -> np.ndarray:
     """The plot as a BGR uint8 image (H, W, 3)."""
     import cv2
@@ -134,7 +135,7 @@ def render(clip: FapClip, min_confidence: float = 0.35, width: int = 1600, panel
     return img
 
 
-def save(clip: FapClip, path: str | Path, min_confidence: float = 0.35, **kw) -> Path:
+def save(clip: FapClip, path: str | Path, min_confidence: float = LOW_CONFIDENCE, **kw) -> Path:
     """Render and write the plot (PNG/JPG by extension). Raises OSError if it cannot be written."""
     import cv2
 

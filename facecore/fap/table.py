@@ -136,10 +136,6 @@ _BY_NAME = {f.name: f for f in FAPS}
 
 # FAPs 48-50: head rotation (pitch, yaw, roll), AU.
 HEAD_ROTATION = (48, 49, 50)
-GROUP_NAMES = {
-    1: "visemes and expressions", 2: "jaw, chin, inner lips", 3: "eyeballs, pupils, eyelids",
-    4: "eyebrows", 5: "cheeks", 6: "tongue", 7: "head rotation", 8: "outer lips", 9: "nose", 10: "ears",
-}
 # Pairs (inner FAP, outer FAP) on the same lip location (used to fill one from the other).
 INNER_OUTER_LIP = ((4, 51), (5, 52), (6, 53), (7, 54), (8, 55), (9, 56), (10, 57), (11, 58),
                    (12, 59), (13, 60))
