@@ -22,7 +22,6 @@ import numpy as np
 from facecore.retarget import keybasis
 
 from .console import quiet_stderr, quiet_stdout
-from .pipeline import RANGES_PROP
 
 RENDER_PX = 512
 
@@ -171,6 +170,8 @@ def write_keys(ob, keyset, ranges: bool = True) -> int:
         kb.slider_max = 1.0
         kb.value = 0.0
     if ranges:
+        from .pipeline import RANGES_PROP  # here: pipeline imports the retarget chain (SciPy), not needed to register
+
         ob[RANGES_PROP] = json.dumps({str(k): list(v) for k, v in keyset.fap_ranges.items()})
         if keyset.basis is not None:
             ob[keybasis.PROP] = keyset.basis.to_json()

@@ -5,7 +5,8 @@ import pytest
 
 from facecore.track import pose, posit
 from facecore.track.camera import Camera
-from facecore.track.confidence import LOW_CONFIDENCE, confidence
+from facecore.track.confidence import confidence
+from facecore.track.trackfile import LOW_CONFIDENCE
 from facecore.track.deformable import SurfacePoints
 from facecore.track.fit import KIND_INTEREST, KIND_SEMANTIC, Correspondences, FitConfig, fit_frame
 from facecore.track.ransac import ransac_pose

@@ -15,7 +15,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    from facecore.track.confidence import LOW_CONFIDENCE
+    from facecore.track.trackfile import LOW_CONFIDENCE
 
     parser.add_argument("track", metavar="TRACK.npz",
                         help="track file written by 'facecore track'; or an existing clip (.fap/.csv/.json) to "

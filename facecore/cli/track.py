@@ -98,7 +98,7 @@ def run(args) -> int:
 
     from facecore import paths
     from facecore.cli import UserError
-    from facecore.track.confidence import LOW_CONFIDENCE
+    from facecore.track.trackfile import LOW_CONFIDENCE
     from facecore.track.driver import track_to_file
     from facecore.track.trackfile import Track
 

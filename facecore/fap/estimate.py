@@ -45,7 +45,7 @@ from facecore.fap import filter as ffilter
 from facecore.fap import table
 from facecore.fap.clip import N_FAPS, FapClip
 from facecore.fap.solver import DEFAULT_RIDGE, BoxLSQ
-from facecore.track.confidence import LOW_CONFIDENCE
+from facecore.track.trackfile import LOW_CONFIDENCE
 
 OBSERVABLE_EPS = 1e-9  # mm per FAP unit: an FDT column below this everywhere is unobservable
 

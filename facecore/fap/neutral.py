@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facecore.fap import table
-from facecore.track.confidence import LOW_CONFIDENCE
+from facecore.track.trackfile import LOW_CONFIDENCE
 
 N_NEUTRAL = 10  # frames averaged for the "first" neutral, and the fewest the "rest" neutral averages
 WELL_TRACKED = 0.6  # confidence a "well-tracked" frame needs for the "first" neutral

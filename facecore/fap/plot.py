@@ -21,7 +21,7 @@ import numpy as np
 
 from facecore.fap import table
 from facecore.fap.clip import FapClip
-from facecore.track.confidence import LOW_CONFIDENCE
+from facecore.track.trackfile import LOW_CONFIDENCE
 
 PANELS = [
     ("jaw / lower lip", [3, 5], 1.0, ""),

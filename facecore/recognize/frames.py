@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecore.track.confidence import LOW_CONFIDENCE
+from facecore.track.trackfile import LOW_CONFIDENCE
 
 from .align import DEFAULT_SIZE, align, yaw_proxy
 

@@ -5,7 +5,7 @@
 threshold is meaningful at any resolution. All correspondences offered to the frame's fit count, the ones
 rejected as outliers included (their residual is above T, so they count with ``rho = 2 T``): an occluded or
 wrongly tracked face lowers the confidence even if the kept inliers fit. ``w`` is in (0, 1];
-frames below ``LOW_CONFIDENCE`` (0.35, the thesis value) are flagged.
+frames below ``facecore.track.trackfile.LOW_CONFIDENCE`` (the thesis value) are flagged.
 
 The tracker then adjusts it for what the residuals cannot see: ``image_support`` (the interest/silhouette match
 rate), ``has_texture`` (a blank picture) and ``is_flip`` (a fit that turned the head away).
@@ -18,8 +18,6 @@ import numpy as np
 
 from .pose import rotation_angle_deg
 from .robust import DEFAULT_T, rho
-
-LOW_CONFIDENCE = 0.35
 
 
 def confidence(r2: np.ndarray, T: float = DEFAULT_T) -> float:

@@ -56,7 +56,7 @@ import numpy as np
 from ..threads import single_threaded
 from .priors import observable_exp_sigma
 from .camera import Camera
-from .confidence import LOW_CONFIDENCE, confidence, has_texture, image_support, is_flip
+from .confidence import confidence, has_texture, image_support, is_flip
 from .deformable import DeformableModel, SurfacePoints
 from .fit import KIND_INTEREST, KIND_SILHOUETTE, Correspondences, FitConfig, fit_frame, rigid_weight
 from .gaze import EYE_ROWS, GazeStage
@@ -73,6 +73,7 @@ from . import semantic
 from .robust import unit_px
 from .silhouette import match_silhouette
 from .smoothing import PoseSmoother
+from .trackfile import LOW_CONFIDENCE
 
 
 class TrackerError(RuntimeError):

@@ -33,9 +33,10 @@ import numpy as np
 
 from facecore.paths import atomic_output, check_output
 
-from .confidence import LOW_CONFIDENCE
-
 FORMAT_VERSION = 1
+# frames below this tracker confidence (facecore.track.confidence) are flagged: the thesis' threshold; defined
+# here, in the light track-file module, so that readers of tracks do not import OpenCV and SciPy for it
+LOW_CONFIDENCE = 0.35
 MAX_IMAGE_SIDE = 1 << 16  # pixels
 # Model coefficients are in units of the model's basis (a unit = one basis step); values this large are corrupt data
 MAX_COEFFICIENT = 1e3
@@ -113,7 +114,7 @@ class Track:
 
     def usable(self, min_confidence: float = LOW_CONFIDENCE) -> np.ndarray:
         """(F,) bool: frames with a pose and confidence >= ``min_confidence`` (default: the tracker's flag
-        threshold, ``facecore.track.confidence.LOW_CONFIDENCE``)."""
+        threshold, :data:`LOW_CONFIDENCE`)."""
         ok = np.isin(self.status, (STATUS_CODES["ok"], STATUS_CODES["reinit"]))
         return ok & (self.confidence >= min_confidence) & np.isfinite(self.quaternion).all(axis=1)
 
