@@ -62,6 +62,26 @@ LAG_MAX = 5
 
 
 # ---------------------------------------------------------------------------------------------- rotations
+def peers_camera(pe: dict) -> np.ndarray:
+    """(3, 3) camera matrix of the peers' pinhole (``peers()``: ``focal_px``, principal point at the image centre
+    ((W - 1) / 2, (H - 1) / 2) px)."""
+    f, W, H = float(pe["focal_px"]), int(pe["width"]), int(pe["height"])
+    return np.array([[f, 0.0, (W - 1) / 2.0], [0.0, f, (H - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R (3, 3), t (3,) mm)`` of ``obj`` (N, 3) mm seen at ``img`` (N, 2) px by the camera ``K`` (camera frame
+    ``X_cam = R X + t``): cv2.solvePnP SQPNP, refined by ITERATIVE, as the dlib + PnP peer does."""
+    import cv2
+
+    obj = np.ascontiguousarray(obj, np.float64)
+    img = np.ascontiguousarray(img, np.float64)
+    _, rv, tv = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
+    _, rv, tv = cv2.solvePnP(obj, img, K, None, rvec=rv, tvec=tv, useExtrinsicGuess=True,
+                             flags=cv2.SOLVEPNP_ITERATIVE)
+    return cv2.Rodrigues(rv)[0], tv.ravel()
+
+
 def h_from_quat(q: np.ndarray) -> np.ndarray:
     """(F, 3, 3) H = C @ R(q) for (F, 4) [w, x, y, z] quaternions (NaN rows stay NaN)."""
     q = np.asarray(q, dtype=np.float64)

@@ -112,20 +112,30 @@ def pose_shift(E: np.ndarray, E_ref: np.ndarray, smile: np.ndarray, rest: np.nda
     return d[smile].mean(axis=0) - d[rest].mean(axis=0)
 
 
+def peer_rows(tracked: list, pe: dict) -> tuple[list, np.ndarray]:
+    """``(rows, frames (N,))``: the rows of :func:`run_tracker` where the tracker is usable (confidence >=
+    ``fidelity.MIN_CONFIDENCE``), its cascade saw all 68 points, and both peers ``pe`` found the face."""
+    rows = [r for r in tracked if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
+    fr = np.array([r[0] for r in rows], dtype=np.int64)
+    ok = pe["mp_ok"][fr].astype(bool) & pe["dlib_ok"][fr].astype(bool)
+    return [r for r, k in zip(rows, ok) if k], fr[ok]
+
+
+def smile_rest(smile: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(smile, rest)`` boolean masks of MediaPipe's smile ``smile`` (N,): above its 90th percentile and above
+    ``fidelity.IDLE_MP``, below its 30th (module docstring)."""
+    return smile > max(np.percentile(smile, 90), fidelity.IDLE_MP), smile < np.percentile(smile, 30)
+
+
 def chain(name: str) -> str:
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
     tracked, exp_names = run_tracker(path)
-    rows = [r for r in tracked if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
-    fr = np.array([r[0] for r in rows], dtype=np.int64)
-    ok = pe["mp_ok"][fr].astype(bool) & pe["dlib_ok"][fr].astype(bool)
-    fr = fr[ok]
-    rows = [r for r, k in zip(rows, ok) if k]
+    rows, fr = peer_rows(tracked, pe)
     mpn = [str(n) for n in pe["mp_blend_names"]]
     smile = 0.5 * (pe["mp_blendshapes"][fr, mpn.index("mouthSmileLeft")]
                    + pe["mp_blendshapes"][fr, mpn.index("mouthSmileRight")])
-    hi = smile > max(np.percentile(smile, 90), fidelity.IDLE_MP)
-    lo = smile < np.percentile(smile, 30)
+    hi, lo = smile_rest(smile)
     dl = pe["dlib_landmarks"][fr].astype(np.float64)
     iod = np.linalg.norm(dl[:, 45] - dl[:, 36], axis=1)
     sets = {"dlib (peer)": dl, "cascade": np.array([r[2] for r in rows]), "fit": np.array([r[6] for r in rows]),

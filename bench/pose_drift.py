@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fidelity  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "peers"))
-from face68 import MP_FOR_DLIB68  # noqa: E402
+from face68 import mediapipe_68  # noqa: E402
 
 LOWPASS = 25  # frames of the box filter that separates the slow part of a residual
 REINIT_WINDOW = 15
@@ -155,24 +155,17 @@ def pnp_on_mediapipe_points(pe: dict, fr: np.ndarray, ok: np.ndarray) -> tuple[n
     the peers' generic 3D face (``face68_mm``) with the peers' pinhole (``focal_px``, image centre): ``(H (F, 3, 3)
     in ``pnp_H``'s frame, T (F, 3) mm)``; identity / (0, 0, 1) elsewhere. What a perspective pose of MediaPipe's
     landmarks gives, to hold against MediaPipe's transformation matrix."""
-    import cv2
-
     obj = np.asarray(pe["face68_mm"], dtype=np.float64)[list(RIGID_POINTS)]
-    f = float(pe["focal_px"])
-    W, H = int(pe["width"]), int(pe["height"])
-    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
-    mp = np.asarray(pe["mp_landmarks"], dtype=np.float64)[fr]
-    lm = np.ascontiguousarray(np.stack([mp[:, list(MP_FOR_DLIB68[d])].mean(axis=1) for d in RIGID_POINTS], axis=1))
+    K = fidelity.peers_camera(pe)
+    lm = mediapipe_68(pe["mp_landmarks"][fr])[:, list(RIGID_POINTS)]
     Hs = np.tile(np.eye(3), (len(fr), 1, 1))
     Ts = np.tile([0.0, 0.0, 1.0], (len(fr), 1))
     # pnp_H = L @ pnp_R with one constant L (the runner's change of frame), read off a dlib frame
     dl = np.flatnonzero(pe["dlib_ok"][fr].astype(bool) & np.isfinite(pe["pnp_H"][fr]).all(axis=(1, 2)))
     L = pe["pnp_H"][fr][dl[0]] @ np.linalg.inv(pe["pnp_R"][fr][dl[0]]) if len(dl) else fidelity.C_FLIP
     for i in np.flatnonzero(ok):
-        _, rv, tv = cv2.solvePnP(obj, lm[i], K, None, flags=cv2.SOLVEPNP_SQPNP)
-        _, rv, tv = cv2.solvePnP(obj, lm[i], K, None, rv, tv, True, flags=cv2.SOLVEPNP_ITERATIVE)
-        Hs[i] = L @ cv2.Rodrigues(rv)[0]
-        Ts[i] = tv.ravel()
+        R, Ts[i] = fidelity.pnp(obj, lm[i], K)
+        Hs[i] = L @ R
     return Hs, Ts
 
 

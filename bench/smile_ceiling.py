@@ -42,7 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent / "peers"))
 
 import fidelity  # noqa: E402
-from face68 import MP_FOR_DLIB68  # noqa: E402
+import mouth_chain  # noqa: E402
+from face68 import mediapipe_68  # noqa: E402
 
 TRAIN = ("cap12", "cap13")
 MOUTH = tuple(range(48, 68))
@@ -57,19 +58,14 @@ def head_offsets(P: np.ndarray, face: np.ndarray, rigid, K: np.ndarray) -> np.nd
     """(F, 68, 2) head-frame (x, y) offsets of the image points ``P`` (F, 68, 2) px from the 3D face ``face`` (68, 3)
     posed by PnP of the points ``rigid`` (camera matrix ``K``), in units of the face's ``|p45 - p36|``: per point the
     d with ``J d = p - project(R X + t)``, J the projection's derivative along head x and y at the point."""
-    import cv2
-
     obj = np.asarray(face, dtype=np.float64)
     rig = np.asarray(rigid, dtype=np.int64)
     f, c = K[0, 0], K[:2, 2]
     unit = float(np.linalg.norm(obj[45] - obj[36]))
     out = np.empty(P.shape, dtype=np.float64)
     for i, p in enumerate(np.asarray(P, dtype=np.float64)):
-        _, rv, tv = cv2.solvePnP(obj[rig], p[rig], K, None, flags=cv2.SOLVEPNP_SQPNP)
-        _, rv, tv = cv2.solvePnP(obj[rig], p[rig], K, None, rvec=rv, tvec=tv, useExtrinsicGuess=True,
-                                 flags=cv2.SOLVEPNP_ITERATIVE)
-        R = cv2.Rodrigues(rv)[0]
-        X = obj @ R.T + tv.ravel()
+        R, t = fidelity.pnp(obj[rig], p[rig], K)
+        X = obj @ R.T + t
         z = X[:, 2]
         u = f * X[:, :2] / z[:, None] + c
         # d(u, v)/d(x, y, z)_camera, then along the head's x and y axes (the first two columns of R)
@@ -117,24 +113,15 @@ def held_out_r(train: list, test: tuple) -> float:
 def clip_sets(name: str):
     """(smile (F, 2) MediaPipe's [left, right], {set name: (F, 68, 2) head-frame offsets}, {set name: (F, 68, 2)
     image points px}) of one clip."""
-    import mouth_chain
-
     path = fidelity.clip_path(name)
     pe = fidelity.peers(path)
-    tracked, _ = mouth_chain.run_tracker(path)
-    rows = [r for r in tracked if r[1] >= fidelity.MIN_CONFIDENCE and r[2] is not None]
-    fr = np.array([r[0] for r in rows], dtype=np.int64)
-    ok = pe["mp_ok"][fr].astype(bool) & pe["dlib_ok"][fr].astype(bool)
-    rows = [r for r, k in zip(rows, ok) if k]
-    fr = fr[ok]
+    rows, fr = mouth_chain.peer_rows(mouth_chain.run_tracker(path)[0], pe)
     if len(fr) < 10 * N_BLOCKS:
         raise ValueError(f"{name}: only {len(fr)} frames where the tracker and both peers see the face")
     mpn = [str(n) for n in pe["mp_blend_names"]]
     smile = np.stack([pe["mp_blendshapes"][fr, mpn.index(c)] for c in SMILES], axis=1).astype(np.float64)
-    W, H, f = int(pe["width"]), int(pe["height"]), float(pe["focal_px"])
-    K = np.array([[f, 0, (W - 1) / 2.0], [0, f, (H - 1) / 2.0], [0, 0, 1.0]])  # the peers' camera
-    mp = pe["mp_landmarks"][fr].astype(np.float64)
-    pts = {"MediaPipe": np.stack([mp[:, list(ix)].mean(axis=1) for ix in MP_FOR_DLIB68], axis=1),
+    K = fidelity.peers_camera(pe)
+    pts = {"MediaPipe": mediapipe_68(pe["mp_landmarks"][fr]),
            "dlib (peer)": pe["dlib_landmarks"][fr].astype(np.float64), "cascade": np.array([r[2] for r in rows]),
            "fit": np.array([r[6] for r in rows]), "tracked": np.array([r[3] for r in rows])}
     return smile, {k: head_offsets(P, pe["face68_mm"], pe["rigid"], K) for k, P in pts.items()}, pts
@@ -183,8 +170,7 @@ def chain(name: str) -> str:
         lines.append(f"  {k:12s} " + " ".join(f"{c:>26s}" for c in cells[:-1]) + f" {cells[-1]:>19s} | "
                      + ", ".join(f"{v:+.2f}" for v in sc.values()))
     s = smile.mean(axis=1)
-    hi = s > max(np.percentile(s, 90), fidelity.IDLE_MP)
-    lo = s < np.percentile(s, 30)
+    hi, lo = mouth_chain.smile_rest(s)
     lines.append(f"  2D heights in each set's eye frame, smile minus rest ({hi.sum()} / {lo.sum()} frames) and (r with "
                  f"MediaPipe's smile; corners with their side's)")
     lines.append(f"  {'points':12s} {'nose base p33':>16s} {'p51 above p33':>16s} {'corner p48':>16s} {'corner p54':>16s}")

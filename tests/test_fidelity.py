@@ -106,8 +106,8 @@ def test_brow_chain_heights_in_the_eye_frame():
     np.testing.assert_allclose(h, np.tile(face[17:27, 1], (3, 1)), atol=1e-12)
 
 
-def test_pitch_subsets_pnp_recovers_a_known_pose():
-    """bench/pitch_subsets.py's PnP on a subset: a layout projected at a known pose gives that pose back."""
+def test_benchmark_pnp_recovers_a_known_pose_on_each_subset():
+    """The benchmarks' PnP (fidelity.pnp) on each of bench/pitch_subsets.py's subsets: a layout projected at a known pose gives that pose back."""
     import pitch_subsets
 
     from facecore import model as fm
@@ -120,7 +120,7 @@ def test_pitch_subsets_pnp_recovers_a_known_pose():
     Xc = L @ R.T + np.array([5.0, -10.0, 600.0])
     uv = Xc[:, :2] / Xc[:, 2:] * f + [cx, cy]
     for idx in pitch_subsets.SUBSETS.values():
-        H = fidelity.C_FLIP @ pitch_subsets.pnp(L[idx], uv[idx], K)
+        H = fidelity.C_FLIP @ fidelity.pnp(L[idx], uv[idx], K)[0]
         np.testing.assert_allclose(fidelity.euler(H[None])[0], [-15.0, 10.0, 3.0], atol=1e-4)
 
 

@@ -13,6 +13,7 @@ sys.path.insert(0, str(REPO / "bench"))
 
 import fidelity  # noqa: E402
 import pose_drift  # noqa: E402
+from face68 import MP_FOR_DLIB68  # noqa: E402  (bench/peers, on the path through pose_drift)
 
 
 def _axis_angle(axis, deg):
@@ -103,7 +104,7 @@ def test_pnp_on_mediapipe_points_recovers_a_known_pose():
         Xc = X68 @ Rs[i].T + Ts[i]
         uv = f * Xc[:, :2] / Xc[:, 2:] + [(W - 1) / 2, (H - 1) / 2]
         for d in pose_drift.RIGID_POINTS:
-            mp[i, list(pose_drift.MP_FOR_DLIB68[d])] = uv[d]
+            mp[i, list(MP_FOR_DLIB68[d])] = uv[d]
     pe = {"face68_mm": X68, "focal_px": f, "width": W, "height": H, "mp_landmarks": mp,
           "dlib_ok": np.ones(F, bool), "pnp_R": Rs, "pnp_H": fidelity.C_FLIP @ Rs}
     Hs, T = pose_drift.pnp_on_mediapipe_points(pe, np.arange(F), np.ones(F, bool))

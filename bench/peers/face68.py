@@ -43,6 +43,13 @@ MP_FOR_DLIB68: tuple[tuple[int, ...], ...] = (
 )
 assert len(MP_FOR_DLIB68) == 68
 
+
+def mediapipe_68(mp_landmarks: np.ndarray) -> np.ndarray:
+    """(F, 68, 2) float64 px: MediaPipe's 2D landmarks ``mp_landmarks`` (F, 478, 2) at dlib's 68 points, each the
+    mean of its vertices of :data:`MP_FOR_DLIB68`."""
+    mp = np.asarray(mp_landmarks, dtype=np.float64)
+    return np.stack([mp[:, list(ix)].mean(axis=1) for ix in MP_FOR_DLIB68], axis=1)
+
 #: The rigid points the PnP peer uses: brows 17-26, nose 27-35, eye corners 36/39/42/45.
 RIGID = tuple(range(17, 36)) + (36, 39, 42, 45)
 
